@@ -1,0 +1,555 @@
+"""RGB-D frames, cameras and loaders (paper Sec. Method: the input is an RGB-D image).
+
+Conventions used everywhere in csglab
+-------------------------------------
+* Camera frame: OpenCV pinhole, x right, y down, z forward, metres.
+* Pixel (u, v) is column u, row v; its **centre** sits at integer coordinates
+  (u, v) in the intrinsics, so a camera-frame point (x, y, z) projects to
+  ``u = fx * x / z + cx``, ``v = fy * y / z + cy`` and the pixel it falls into is
+  ``(round(u), round(v))``. This is the OpenCV / NYU-toolbox convention.
+* ``depth`` is the z coordinate (not the ray length) in metres; 0 = invalid.
+
+On-disk frame format (``data_samples/`` and :func:`save_frame`):
+``rgb.png`` (8-bit RGB), ``depth.png`` (uint16, depth * depth_scale, 0 = invalid),
+optional ``labels.png`` (uint16 instance ids, 0 = none), ``classes.json``
+(instance id -> class name), ``normals.png`` (8-bit, ``(n + 1) / 2 * 255``) and
+``camera.json`` (fx, fy, cx, cy, width, height, depth_scale).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from PIL import Image
+
+__all__ = [
+    "Camera",
+    "NYU_CAMERA",
+    "RGBDFrame",
+    "MissingFileError",
+    "load_sample",
+    "list_samples",
+    "samples_dir",
+    "load_rgbd",
+    "save_frame",
+    "load_frame_dir",
+    "load_nyu_mat",
+    "nyu_split",
+    "NYU_N_TRAIN",
+    "NYU_N_TEST",
+    "real_rgbd_dir",
+    "load_real_frame",
+    "cache_dir",
+]
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+class MissingFileError(FileNotFoundError, ValueError):
+    """A file the loader needs is absent (both a ``FileNotFoundError`` and a ``ValueError``)."""
+
+
+def _require_file(path: str | os.PathLike) -> Path:
+    p = Path(path)
+    if not p.is_file():
+        raise MissingFileError(f"missing file: {p}")
+    return p
+
+
+# --------------------------------------------------------------------------- camera
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Pinhole intrinsics (OpenCV convention, pixel centres at integer coordinates).
+
+    Projection: ``u = fx x / z + cx``, ``v = fy y / z + cy``; back-projection of pixel
+    (u, v) with depth z: ``x = (u - cx) z / fx``, ``y = (v - cy) z / fy``.
+    """
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+    depth_scale: float = 1000.0
+
+    def __post_init__(self) -> None:
+        vals = [self.fx, self.fy, self.cx, self.cy, self.depth_scale]
+        if not all(np.isfinite(v) for v in vals):
+            raise ValueError(f"camera intrinsics must be finite, got {self}")
+        if int(self.width) != self.width or int(self.height) != self.height:
+            raise ValueError(f"camera width/height must be integers, got {self.width}x{self.height}")
+        object.__setattr__(self, "width", int(self.width))
+        object.__setattr__(self, "height", int(self.height))
+        if self.width <= 0 or self.height <= 0:
+            raise ValueError(f"camera image size must be positive, got {self.width}x{self.height}")
+        if self.fx <= 0 or self.fy <= 0:
+            raise ValueError(f"focal lengths must be positive, got fx={self.fx}, fy={self.fy}")
+        if not (0.0 <= self.cx <= self.width and 0.0 <= self.cy <= self.height):
+            raise ValueError(
+                f"intrinsics do not fit the image: principal point ({self.cx}, {self.cy}) "
+                f"lies outside the {self.width}x{self.height} image"
+            )
+        if self.depth_scale <= 0:
+            raise ValueError(f"depth_scale must be positive, got {self.depth_scale}")
+
+    def scaled(self, width: int, height: int) -> Camera:
+        """Intrinsics of the same camera after resizing the image to ``width`` x ``height``.
+
+        With integer pixel centres, a resize by s maps u to ``(u + 0.5) s - 0.5``, hence
+        ``fx' = s fx`` and ``cx' = (cx + 0.5) s - 0.5`` (same for y).
+        """
+        sx, sy = width / self.width, height / self.height
+        return Camera(
+            fx=self.fx * sx,
+            fy=self.fy * sy,
+            cx=(self.cx + 0.5) * sx - 0.5,
+            cy=(self.cy + 0.5) * sy - 0.5,
+            width=int(width),
+            height=int(height),
+            depth_scale=self.depth_scale,
+        )
+
+    @property
+    def K(self) -> np.ndarray:  # noqa: N802 - the standard name of the intrinsic matrix
+        """3x3 intrinsic matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]."""
+        return np.array(
+            [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]], dtype=np.float64
+        )
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(height, width)."""
+        return (self.height, self.width)
+
+    def rays(self) -> np.ndarray:
+        """(H, W, 3) float32 ray directions with z = 1 through the pixel centres (u, v)."""
+        u = (np.arange(self.width, dtype=np.float64) - self.cx) / self.fx
+        v = (np.arange(self.height, dtype=np.float64) - self.cy) / self.fy
+        out = np.empty((self.height, self.width, 3), dtype=np.float32)
+        out[..., 0] = u[None, :]
+        out[..., 1] = v[:, None]
+        out[..., 2] = 1.0
+        return out
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        """(N, 3) camera-frame points -> (N, 2) continuous pixel coordinates (u, v)."""
+        z = points[:, 2]
+        return np.stack([self.fx * points[:, 0] / z + self.cx, self.fy * points[:, 1] / z + self.cy], 1)
+
+    def check_image(self, height: int, width: int, what: str = "image") -> None:
+        """Raise ``ValueError`` if the intrinsics were made for another image size."""
+        if (height, width) != (self.height, self.width):
+            raise ValueError(
+                f"intrinsics do not fit the image: camera is {self.width}x{self.height} "
+                f"but the {what} is {width}x{height} (use Camera.scaled or RGBDFrame.resized)"
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "fx": float(self.fx),
+            "fy": float(self.fy),
+            "cx": float(self.cx),
+            "cy": float(self.cy),
+            "width": int(self.width),
+            "height": int(self.height),
+            "depth_scale": float(self.depth_scale),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Camera:
+        """Build from a dict with fx, fy, cx, cy, width, height (+ depth_scale); extra keys ignored."""
+        missing = [k for k in ("fx", "fy", "cx", "cy", "width", "height") if k not in d]
+        if missing:
+            raise ValueError(f"camera description lacks {missing}")
+        return cls(
+            fx=float(d["fx"]),
+            fy=float(d["fy"]),
+            cx=float(d["cx"]),
+            cy=float(d["cy"]),
+            width=int(d["width"]),
+            height=int(d["height"]),
+            depth_scale=float(d.get("depth_scale", 1000.0)),
+        )
+
+
+#: NYU Depth v2 colour camera at 640x480 (Silberman et al. 2012 toolbox values, rounded).
+NYU_CAMERA = Camera(518.86, 519.47, 325.58, 253.74, 640, 480)
+
+
+# --------------------------------------------------------------------------- frame
+
+
+def _check_depth(depth: np.ndarray) -> None:
+    if depth.ndim != 2:
+        raise ValueError(f"depth must be (H, W), got shape {depth.shape}")
+    if not np.all(np.isfinite(depth)):
+        raise ValueError("depth contains NaN or inf values (mark missing depth with 0 instead)")
+    if np.any(depth < 0):
+        raise ValueError("depth contains negative values (depth is metres along z, 0 = invalid)")
+
+
+@dataclass
+class RGBDFrame:
+    """One RGB-D image with its camera and optional ground truth.
+
+    ``depth`` is float32 metres along z, 0 where ``valid`` is False. ``labels`` are int32
+    instance ids (0 = none), ``classes`` maps instance id -> class name, ``normals`` are
+    unit camera-frame normals facing the camera.
+    """
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    valid: np.ndarray
+    camera: Camera
+    labels: np.ndarray | None = None
+    normals: np.ndarray | None = None
+    name: str = ""
+    classes: dict[int, str] | None = field(default=None)
+
+    def __post_init__(self) -> None:
+        rgb = np.asarray(self.rgb)
+        if rgb.ndim == 2:
+            rgb = np.repeat(rgb[..., None], 3, axis=2)
+        if rgb.ndim != 3 or rgb.shape[2] not in (3, 4):
+            raise ValueError(f"rgb must be (H, W, 3), got shape {rgb.shape}")
+        rgb = rgb[..., :3]
+        if rgb.dtype != np.uint8:
+            if np.issubdtype(rgb.dtype, np.floating) and rgb.size and rgb.max() <= 1.0:
+                rgb = rgb * 255.0
+            rgb = np.clip(np.round(rgb), 0, 255).astype(np.uint8)
+        depth = np.asarray(self.depth, dtype=np.float32)
+        _check_depth(depth)
+        if rgb.shape[:2] != depth.shape:
+            raise ValueError(
+                f"RGB and depth have different sizes: rgb {rgb.shape[1]}x{rgb.shape[0]}, "
+                f"depth {depth.shape[1]}x{depth.shape[0]}"
+            )
+        valid = np.asarray(self.valid, dtype=bool)
+        if valid.shape != depth.shape:
+            raise ValueError(f"valid mask shape {valid.shape} != depth shape {depth.shape}")
+        valid = valid & (depth > 0)
+        if not valid.any():
+            raise ValueError("depth has no valid pixel (all zero or masked out)")
+        depth = np.where(valid, depth, np.float32(0.0)).astype(np.float32)
+        self.camera.check_image(*depth.shape, what="depth map")
+        if self.labels is not None:
+            labels = np.asarray(self.labels)
+            if labels.shape != depth.shape:
+                raise ValueError(f"labels shape {labels.shape} != depth shape {depth.shape}")
+            self.labels = labels.astype(np.int32)
+        if self.normals is not None:
+            normals = np.asarray(self.normals, dtype=np.float32)
+            if normals.shape != depth.shape + (3,):
+                raise ValueError(f"normals shape {normals.shape} != {depth.shape + (3,)}")
+            self.normals = normals
+        if self.classes is not None:
+            self.classes = {int(k): str(v) for k, v in self.classes.items()}
+        self.rgb, self.depth, self.valid = rgb, depth, valid
+
+    @property
+    def height(self) -> int:
+        return int(self.depth.shape[0])
+
+    @property
+    def width(self) -> int:
+        return int(self.depth.shape[1])
+
+    @property
+    def valid_fraction(self) -> float:
+        return float(self.valid.mean())
+
+    def resized(self, width: int, height: int) -> RGBDFrame:
+        """The frame at ``width`` x ``height`` with intrinsics from :meth:`Camera.scaled`.
+
+        RGB uses area / bilinear resampling; depth, validity, labels and normals use
+        nearest neighbour (never mixing a valid depth with a hole or two objects).
+        """
+        if (width, height) == (self.width, self.height):
+            return replace(self)
+        if width <= 0 or height <= 0:
+            raise ValueError(f"target size must be positive, got {width}x{height}")
+        src_v = _nearest_index(self.height, height)
+        src_u = _nearest_index(self.width, width)
+
+        def near(a: np.ndarray | None) -> np.ndarray | None:
+            return None if a is None else a[src_v][:, src_u].copy()
+
+        rgb = np.asarray(Image.fromarray(self.rgb).resize((width, height), Image.Resampling.BOX))
+        return RGBDFrame(
+            rgb=rgb,
+            depth=near(self.depth),
+            valid=near(self.valid),
+            camera=self.camera.scaled(width, height),
+            labels=near(self.labels),
+            normals=near(self.normals),
+            name=self.name,
+            classes=None if self.classes is None else dict(self.classes),
+        )
+
+
+def _nearest_index(n_src: int, n_dst: int) -> np.ndarray:
+    """Source index of each destination pixel centre: floor((i + 0.5) n_src / n_dst)."""
+    idx = np.floor((np.arange(n_dst) + 0.5) * (n_src / n_dst)).astype(np.int64)
+    return np.clip(idx, 0, n_src - 1)
+
+
+# --------------------------------------------------------------------------- disk format
+
+
+def _read_camera_json(path: str | os.PathLike) -> Camera:
+    p = _require_file(path)
+    try:
+        d = json.loads(p.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"camera file {p} is not valid JSON: {e}") from e
+    return Camera.from_dict(d)
+
+
+def _read_depth(path: Path, depth_scale: float) -> np.ndarray:
+    """Depth in metres from a 16-bit PNG (value / depth_scale) or a float ``.npy`` (metres)."""
+    if path.suffix == ".npy":
+        depth = np.load(path).astype(np.float32)
+    else:
+        img = Image.open(path)
+        raw = np.asarray(img)
+        if raw.ndim != 2:
+            raise ValueError(f"depth image {path} must be single-channel, got shape {raw.shape}")
+        if raw.dtype == np.uint8:
+            raise ValueError(f"depth image {path} is 8-bit; expected 16-bit millimetres")
+        depth = raw.astype(np.float32) / np.float32(depth_scale)
+    _check_depth(depth)
+    return depth
+
+
+def load_rgbd(
+    rgb_path: str | os.PathLike,
+    depth_path: str | os.PathLike,
+    camera_json_path: str | os.PathLike,
+    *,
+    labels_path: str | os.PathLike | None = None,
+    name: str = "",
+) -> RGBDFrame:
+    """Load any RGB image + depth PNG (uint16, ``depth_scale`` units, 0 = invalid) + camera JSON.
+
+    A ``.npy`` depth file holding float metres is accepted too. Raises ``ValueError`` on
+    inconsistent sizes, bad depth values or intrinsics that do not fit the image, and
+    :class:`MissingFileError` for a missing file.
+    """
+    rgb_p, depth_p = _require_file(rgb_path), _require_file(depth_path)
+    camera = _read_camera_json(camera_json_path)
+    rgb = np.asarray(Image.open(rgb_p).convert("RGB"))
+    depth = _read_depth(depth_p, camera.depth_scale)
+    if rgb.shape[:2] != depth.shape:
+        raise ValueError(
+            f"RGB and depth have different sizes: {rgb_p.name} is {rgb.shape[1]}x{rgb.shape[0]}, "
+            f"{depth_p.name} is {depth.shape[1]}x{depth.shape[0]}"
+        )
+    labels = None
+    if labels_path is not None:
+        labels = np.asarray(Image.open(_require_file(labels_path))).astype(np.int32)
+    return RGBDFrame(rgb=rgb, depth=depth, valid=depth > 0, camera=camera, labels=labels, name=name)
+
+
+def _png_bytes_save(img: Image.Image, path: Path) -> None:
+    # No metadata chunks, fixed compression: the bytes depend only on the pixels.
+    img.save(path, format="PNG", optimize=False, compress_level=9)
+
+
+def save_frame(frame: RGBDFrame, out_dir: str | os.PathLike, *, normals: bool = True) -> Path:
+    """Write ``frame`` in the on-disk format (see module docstring); deterministic bytes."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cam = frame.camera
+    _png_bytes_save(Image.fromarray(frame.rgb, mode="RGB"), out / "rgb.png")
+    mm = np.round(frame.depth.astype(np.float64) * cam.depth_scale)
+    if mm.max() > 65535:
+        raise ValueError("depth too large for uint16 at this depth_scale")
+    mm = np.where(frame.valid, np.maximum(mm, 1), 0).astype(np.uint16)
+    _png_bytes_save(Image.fromarray(mm), out / "depth.png")
+    if frame.labels is not None:
+        if frame.labels.min() < 0 or frame.labels.max() > 65535:
+            raise ValueError("instance ids must lie in 0..65535 to be stored as uint16")
+        _png_bytes_save(Image.fromarray(frame.labels.astype(np.uint16)), out / "labels.png")
+    if normals and frame.normals is not None:
+        n8 = np.round((np.clip(frame.normals, -1, 1) + 1.0) * 127.5).astype(np.uint8)
+        _png_bytes_save(Image.fromarray(n8, mode="RGB"), out / "normals.png")
+    (out / "camera.json").write_text(json.dumps(cam.to_dict(), indent=2) + "\n")
+    if frame.classes is not None:
+        classes = {str(k): v for k, v in sorted(frame.classes.items())}
+        (out / "classes.json").write_text(json.dumps(classes, indent=2) + "\n")
+    return out
+
+
+def load_frame_dir(path: str | os.PathLike, name: str | None = None) -> RGBDFrame:
+    """Load a frame folder written by :func:`save_frame` (labels, classes, normals if present)."""
+    d = Path(path)
+    if not d.is_dir():
+        raise MissingFileError(f"missing frame folder: {d}")
+    rgb_name = "rgb.png" if (d / "rgb.png").exists() else "rgb.jpg"
+    labels_p = d / "labels.png"
+    frame = load_rgbd(
+        d / rgb_name,
+        d / "depth.png",
+        d / "camera.json",
+        labels_path=labels_p if labels_p.exists() else None,
+        name=d.name if name is None else name,
+    )
+    if (d / "classes.json").exists():
+        frame.classes = {int(k): v for k, v in json.loads((d / "classes.json").read_text()).items()}
+    if (d / "normals.png").exists():
+        n = np.asarray(Image.open(d / "normals.png")).astype(np.float32) / 127.5 - 1.0
+        n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-6)
+        frame.normals = np.where(frame.valid[..., None], n, 0.0).astype(np.float32)
+    return frame
+
+
+# --------------------------------------------------------------------------- data_samples
+
+
+def samples_dir() -> Path:
+    """The ``data_samples/`` folder (override with env ``CSGLAB_DATA_SAMPLES``)."""
+    env = os.environ.get("CSGLAB_DATA_SAMPLES")
+    return Path(env) if env else REPO_ROOT / "data_samples"
+
+
+def list_samples() -> list[str]:
+    """Names of the frames in ``data_samples/`` (folders holding a ``camera.json``), sorted."""
+    root = samples_dir()
+    if not root.is_dir():
+        return []
+    return sorted(p.name for p in root.iterdir() if (p / "camera.json").is_file())
+
+
+def load_sample(name: str) -> RGBDFrame:
+    """Load a committed sample frame by name, e.g. ``load_sample("room_000")``."""
+    names = list_samples()
+    if name not in names:
+        shown = ", ".join(names[:8]) + (", ..." if len(names) > 8 else "")
+        raise ValueError(f"unknown sample name {name!r}; available: {shown or 'none'}")
+    return load_frame_dir(samples_dir() / name)
+
+
+# --------------------------------------------------------------------------- real data
+
+
+def real_rgbd_dir() -> Path | None:
+    """Folder of real RGB-D test frames: env ``CSGLAB_REAL_RGBD`` or ``<repo>/../shared/real_rgbd``.
+
+    Returns None when absent (users of the kit normally do not have it).
+    """
+    env = os.environ.get("CSGLAB_REAL_RGBD")
+    p = Path(env) if env else REPO_ROOT.parent / "shared" / "real_rgbd"
+    return p if p.is_dir() else None
+
+
+def load_real_frame(name: str = "nyu_test_0000") -> RGBDFrame | None:
+    """The real NYU frame from :func:`real_rgbd_dir` at 640x480, or None when absent."""
+    root = real_rgbd_dir()
+    if root is None or not (root / name).is_dir():
+        return None
+    return load_frame_dir(root / name)
+
+
+def cache_dir() -> Path:
+    """Cache for generated training sets: env ``CSGLAB_CACHE`` or ``~/.cache/csglab``."""
+    env = os.environ.get("CSGLAB_CACHE")
+    return Path(env) if env else Path.home() / ".cache" / "csglab"
+
+
+# --------------------------------------------------------------------------- NYU Depth v2 .mat
+
+#: Sizes of the standard NYU Depth v2 labelled split (Silberman et al. 2012, ``splits.mat``).
+NYU_N_TRAIN, NYU_N_TEST = 795, 654
+
+
+def _h5_string(f: Any, ref: Any) -> str:
+    arr = np.asarray(f[ref]).ravel()
+    return "".join(chr(int(c)) for c in arr)
+
+
+def load_nyu_mat(
+    path: str | os.PathLike,
+    index: int,
+    *,
+    raw_depth: bool = False,
+    camera: Camera = NYU_CAMERA,
+) -> RGBDFrame:
+    """Frame ``index`` (0-based) of the official ``nyu_depth_v2_labeled.mat`` (HDF5 / v7.3).
+
+    MATLAB stores arrays column-major, so h5py sees ``images`` as (N, 3, W, H) and
+    ``depths`` as (N, W, H); we transpose to (H, W). ``depths`` are the inpainted maps;
+    ``raw_depth=True`` reads ``rawDepths`` (with holes) instead. Instance ids enumerate
+    the (class label, instance) pairs; ``classes`` maps them to NYU class names.
+    """
+    import h5py
+
+    p = _require_file(path)
+    with h5py.File(p, "r") as f:
+        for key in ("images", "depths"):
+            if key not in f:
+                raise ValueError(f"{p} is not an NYU Depth v2 labelled file (no {key!r} dataset)")
+        n = f["images"].shape[0]
+        if not 0 <= index < n:
+            raise ValueError(f"NYU index {index} out of range 0..{n - 1}")
+        rgb = np.asarray(f["images"][index]).transpose(2, 1, 0)
+        dkey = "rawDepths" if raw_depth else "depths"
+        if dkey not in f:
+            raise ValueError(f"{p} has no {dkey!r} dataset")
+        depth = np.asarray(f[dkey][index], dtype=np.float32).T
+        labels = classes = None
+        if "labels" in f:
+            cls = np.asarray(f["labels"][index]).T.astype(np.int64)
+            inst = (
+                np.asarray(f["instances"][index]).T.astype(np.int64)
+                if "instances" in f
+                else np.zeros_like(cls)
+            )
+            names = [_h5_string(f, r) for r in np.asarray(f["names"]).ravel()] if "names" in f else []
+            key = cls * 65536 + inst
+            uniq, inv = np.unique(key, return_inverse=True)
+            ids = np.arange(len(uniq), dtype=np.int32) + (0 if uniq[0] == 0 else 1)
+            labels = ids[inv.reshape(cls.shape)]
+            classes = {}
+            for i, k in zip(ids, uniq, strict=True):
+                c = int(k // 65536)
+                if c > 0:
+                    classes[int(i)] = names[c - 1] if c - 1 < len(names) else f"class_{c}"
+    camera.check_image(*depth.shape, what="NYU depth map")
+    return RGBDFrame(
+        rgb=rgb,
+        depth=depth,
+        valid=depth > 0,
+        camera=camera,
+        labels=labels,
+        classes=classes,
+        name=f"nyu_{index:04d}",
+    )
+
+
+def nyu_split(split: str, splits_mat_path: str | os.PathLike) -> np.ndarray:
+    """0-based frame indices of the standard 795 / 654 ``"train"`` / ``"test"`` split.
+
+    ``splits_mat_path`` is the official ``splits.mat`` (MATLAB v5, 1-based ``trainNdxs`` /
+    ``testNdxs``) distributed with NYU Depth v2.
+    """
+    from scipy.io import loadmat
+
+    if split not in ("train", "test"):
+        raise ValueError(f"split must be 'train' or 'test', got {split!r}")
+    m = loadmat(_require_file(splits_mat_path))
+    key = "trainNdxs" if split == "train" else "testNdxs"
+    if key not in m:
+        raise ValueError(f"{splits_mat_path} has no {key!r} (not an NYU splits.mat)")
+    idx = np.asarray(m[key]).ravel().astype(np.int64) - 1
+    expected = NYU_N_TRAIN if split == "train" else NYU_N_TEST
+    if len(idx) != expected:
+        raise ValueError(f"{key} has {len(idx)} indices, the standard split has {expected}")
+    return idx
