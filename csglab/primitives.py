@@ -208,25 +208,28 @@ class Primitives:
     def detach(self) -> Primitives:
         return self._map(Tensor.detach)
 
+    def _index(self, idx: Tensor, k_neg: int) -> Primitives:
+        return self._replace(center=self.center[..., idx, :], normals=self.normals[..., idx, :, :],
+                             offsets=self.offsets[..., idx, :], sharpness=self.sharpness[..., idx],
+                             k_neg=k_neg)
+
     def take(self, index: Tensor | list[int] | slice) -> Primitives:
-        """The primitives at ``index`` along K; they must be all positive, or keep the negatives last."""
+        """The primitives at ``index`` along K, keeping their signs; negatives must come last."""
         idx = torch.arange(self.k_total)[index]
         neg = int((idx >= self.k_pos).sum())
         if neg and bool((idx[: len(idx) - neg] >= self.k_pos).any()):
             raise ValueError("take(): negatives must come after positives in the index")
-        return self._replace(center=self.center[..., idx, :], normals=self.normals[..., idx, :, :],
-                             offsets=self.offsets[..., idx, :], sharpness=self.sharpness[..., idx],
-                             k_neg=neg)
+        return self._index(idx, neg)
 
     @property
     def positives(self) -> Primitives:
         """The positive primitives alone (k_neg = 0)."""
-        return self.take(slice(0, self.k_pos))
+        return self._index(torch.arange(self.k_pos), 0)
 
     @property
     def negatives(self) -> Primitives | None:
-        """The negative primitives as a positive-only set, or None when there are none."""
-        return self.take(slice(self.k_pos, None))._replace(k_neg=0) if self.k_neg else None
+        """The negative primitives as a positive-only set (their solid), or None when there are none."""
+        return self._index(torch.arange(self.k_pos, self.k_total), 0) if self.k_neg else None
 
     @staticmethod
     def stack(sets: list[Primitives]) -> Primitives:

@@ -1,0 +1,173 @@
+"""Meshes of primitive sets and exact ground-truth solids.
+
+`extract` runs marching cubes (scikit-image) on the CSG's approximate SDF (csglab.csg.sdf) over a
+grid that covers every positive polytope, and returns a watertight `trimesh.Trimesh` in the same
+(world / normalised) coordinates as the primitives. The exact solids (C − C′, a box with a through
+hole, a table) are built by booleans with trimesh's manifold3d engine, for measuring fits.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+import trimesh
+from skimage.measure import marching_cubes
+
+from csglab.csg import face_triples, sdf
+from csglab.primitives import Primitives
+
+EXPORT_FORMATS = (".glb", ".obj", ".ply", ".stl")
+
+
+def polytope_vertices(normals: np.ndarray, offsets: np.ndarray, center: np.ndarray) -> np.ndarray:
+    """Vertices of the exact (unsmoothed) polytope {x : n_i·(x − c) + d_i ≤ 0}: every feasible
+    intersection of three face planes. The smoothed primitive lies inside it (Φ ≥ max_i h_i)."""
+    verts = []
+    for i, j, k in itertools.combinations(range(len(offsets)), 3):
+        a = normals[[i, j, k]]
+        if abs(np.linalg.det(a)) < 1e-9:
+            continue
+        x = np.linalg.solve(a, -offsets[[i, j, k]]) + center
+        if np.all(normals @ (x - center) + offsets <= 1e-6):
+            verts.append(x)
+    return np.asarray(verts).reshape(-1, 3)
+
+
+def bounds(prims: Primitives, margin: float = 0.05) -> np.ndarray:
+    """An axis-aligned box (2, 3) holding every positive polytope (negatives only remove material),
+    padded by ``margin`` of its size."""
+    _require_single(prims)
+    pos = prims.positives.detach().to("cpu", torch.float64)
+    verts = np.concatenate([
+        polytope_vertices(n, d, c) for n, d, c in zip(
+            pos.normals.numpy(), pos.offsets.numpy(), pos.center.numpy(), strict=True)
+    ])
+    if len(verts) == 0:
+        raise ValueError("the positive primitives are unbounded or empty: no polytope vertex found")
+    lo, hi = verts.min(0), verts.max(0)
+    pad = margin * (hi - lo).max() + 1e-3
+    return np.stack((lo - pad, hi + pad))
+
+
+def _require_single(prims: Primitives) -> None:
+    if not isinstance(prims, Primitives):
+        raise ValueError(f"expected Primitives, got {type(prims).__name__}")
+    if prims.batch_shape:
+        raise ValueError(f"extract one primitive set at a time, got batch shape {prims.batch_shape}; "
+                         "use prims.unbind()")
+
+
+def sdf_grid(prims: Primitives, resolution: int, box: np.ndarray | None = None,
+             chunk: int = 262_144) -> tuple[np.ndarray, np.ndarray]:
+    """The CSG's SDF on a resolution³ grid over ``box`` (default `bounds`): (values, box)."""
+    _require_single(prims)
+    if not isinstance(resolution, int) or resolution < 8:
+        raise ValueError(f"resolution must be an integer ≥ 8, got {resolution!r}")
+    box = bounds(prims) if box is None else np.asarray(box, dtype=np.float64)
+    if box.shape != (2, 3) or not np.all(box[1] > box[0]):
+        raise ValueError(f"box must be [[xmin, ymin, zmin], [xmax, ymax, zmax]], got {box.tolist()}")
+    axes = [torch.linspace(float(box[0, a]), float(box[1, a]), resolution) for a in range(3)]
+    grid = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    p = prims.detach().to(torch.float32)
+    grid = grid.to(p.device)
+    with torch.no_grad():
+        values = torch.cat([sdf(p, grid[i:i + chunk]) for i in range(0, len(grid), chunk)])
+    return values.reshape(resolution, resolution, resolution).cpu().numpy(), box
+
+
+def extract(prims: Primitives, resolution: int = 128, box: np.ndarray | None = None,
+            colour: bool = True) -> trimesh.Trimesh:
+    """Marching cubes of sdf = 0 → a watertight `trimesh.Trimesh` in the primitives' coordinates.
+
+    The grid is padded by one cell of positive SDF on every side so the surface closes. With
+    ``colour`` each triangle gets the colour of the primitive that answers at its centroid
+    (negatives' carved faces take the negative's colour)."""
+    values, box = sdf_grid(prims, resolution, box)
+    if not (values < 0).any():
+        raise ValueError("the CSG is empty on the grid: nothing to mesh")
+    padded = np.pad(values, 1, constant_values=max(float(values.max()), 1e-3))
+    spacing = (box[1] - box[0]) / (resolution - 1)
+    verts, faces, _, _ = marching_cubes(padded, level=0.0, spacing=tuple(spacing))
+    verts = verts - spacing + box[0]
+    mesh = trimesh.Trimesh(verts, faces[:, ::-1], process=True)
+    if mesh.volume < 0:
+        mesh.invert()
+    if colour:
+        mesh.visual.face_colors = primitive_colours(prims, mesh.triangles_center)
+    return mesh
+
+
+def primitive_colours(prims: Primitives, points: np.ndarray) -> np.ndarray:
+    """RGBA uint8 per point: the colour of the primitive answering there (csg.face_triples)."""
+    tri = face_triples(prims.detach().to("cpu"), torch.tensor(np.asarray(points, dtype=np.float32))).numpy()
+    owner = np.where(tri[:, 2] >= 0, prims.k_pos + tri[:, 2], tri[:, 1])
+    palette = (np.array([_tab20(i) for i in range(prims.k_total)]) * 255).astype(np.uint8)
+    return palette[owner]
+
+
+def _tab20(i: int) -> tuple[float, float, float, float]:
+    import matplotlib
+
+    return matplotlib.colormaps["tab20"](i % 20)
+
+
+def export(mesh: trimesh.Trimesh, path: str | os.PathLike) -> Path:
+    """Write ``mesh`` as GLB, OBJ, PLY or STL (by suffix), atomically (temp file + rename)."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in EXPORT_FORMATS:
+        raise ValueError(f"unknown mesh format {suffix!r}: use one of {', '.join(EXPORT_FORMATS)}")
+    if not path.parent.is_dir():
+        raise ValueError(f"folder does not exist: {path.parent}")
+    data = mesh.export(file_type=suffix[1:])
+    data = data.encode() if isinstance(data, str) else data
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+# ---- exact ground-truth solids (manifold3d booleans) ----------------------------------------------
+
+def _box(size, center=(0.0, 0.0, 0.0)) -> trimesh.Trimesh:
+    return trimesh.creation.box(extents=size, transform=trimesh.transformations.translation_matrix(center))
+
+
+def difference(a: trimesh.Trimesh, *others: trimesh.Trimesh) -> trimesh.Trimesh:
+    """Exact boolean a − (others…) with manifold3d."""
+    return trimesh.boolean.difference([a, *others], engine="manifold")
+
+
+def union(*meshes: trimesh.Trimesh) -> trimesh.Trimesh:
+    """Exact boolean union with manifold3d."""
+    return trimesh.boolean.union(list(meshes), engine="manifold")
+
+
+def cube_minus_cube(shift: float = 0.5) -> trimesh.Trimesh:
+    """C − C′: the unit cube [−0.5, 0.5]³ minus the same cube shifted by (s, s, s). Volume 1 − (1 − s)³."""
+    return difference(_box((1, 1, 1)), _box((1, 1, 1), (shift,) * 3))
+
+
+def box_with_hole(size: float = 1.0, hole: float = 0.4) -> trimesh.Trimesh:
+    """A cube of side ``size`` with a square through hole of side ``hole`` along z (paper Fig. 2b)."""
+    if not 0 < hole < size:
+        raise ValueError(f"hole ({hole}) must be between 0 and size ({size})")
+    return difference(_box((size,) * 3), _box((hole, hole, 2 * size)))
+
+
+def table(top=(1.0, 0.06, 0.6), leg: float = 0.06, height: float = 0.7) -> trimesh.Trimesh:
+    """A table (y up): a top slab on four square legs, as one exact solid."""
+    w, t, d = top
+    legs = [_box((leg, height - t, leg), (sx * (w - leg) / 2, (height - t) / 2, sz * (d - leg) / 2))
+            for sx in (-1, 1) for sz in (-1, 1)]
+    return union(_box(top, (0, height - t / 2, 0)), *legs)
