@@ -1,0 +1,254 @@
+"""The network start: an RGB-D encoder-decoder that regresses primitives (paper Sec. Implementation
+Details; DESIGN.md, Network).
+
+Architecture, as in the paper::
+
+    RGB-D (4, H, W) ──ResNet-18 (first conv takes 4 channels)──▶ global average pool (512)
+        ──Linear 1048 ─ LeakyReLU ─ Linear 1048 ─ LeakyReLU ─ Linear 2048 ─ LeakyReLU──▶
+        ──Linear K·L──▶ flat vector ──`Primitives.from_flat`──▶ Primitives(K, K−, f)
+
+L = `layout_size(faces, mode)` (16 for a 6-face parallelepiped). The bounds of the parameters
+(unit normals from two angles, offsets d = −sigmoid(·) < 0, sharpness δ = 50 + 250·sigmoid(·)) live
+in the flat layout's decoding, so any network output is a valid primitive set. One model per
+(K_total, K−, faces).
+
+The last layer starts from a random primitive spread: its bias is ``Primitives.random(...).to_flat()``
+and its weights are scaled down (``head_gain``), so an untrained network already predicts K boxes
+spread over the normalised unit cube, and training moves them from there.
+
+Input: RGB normalised with the ImageNet statistics, depth in the frame's normalised units
+(the same `csglab.sampling.Normalisation` as the samples): D = 2·(z − c_z)·s ∈ [−1, 1], invalid
+pixels set to ``INVALID_DEPTH``. The network predicts in that normalised frame, so its output
+can be polished against ``make_samples(frame)`` directly.
+
+Checkpoints (`save_checkpoint` / `load_checkpoint`) hold the weights, the full config, the csglab
+checkpoint format version and the library versions, and are written atomically.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torchvision
+from torch import Tensor, nn
+
+from csglab.data import RGBDFrame
+from csglab.primitives import Primitives, default_mode, layout_size
+from csglab.sampling import Normalisation
+
+__all__ = [
+    "DECODER_SIZES",
+    "MIN_SIZE",
+    "INVALID_DEPTH",
+    "CHECKPOINT_FORMAT",
+    "CHECKPOINT_VERSION",
+    "PrimitiveNet",
+    "prepare_input",
+    "check_input_size",
+    "library_versions",
+    "save_checkpoint",
+    "load_checkpoint",
+]
+
+DECODER_SIZES = (1048, 1048, 2048)
+"""Hidden sizes of the decoder (paper Sec. Implementation Details)."""
+MIN_SIZE = 32
+"""Smallest image side the encoder takes: ResNet-18 downsamples by 32 before the global pool."""
+INVALID_DEPTH = -2.0
+"""Depth-channel value of pixels without depth (outside the [−1, 1] of valid ones)."""
+RGB_MEAN = (0.485, 0.456, 0.406)
+RGB_STD = (0.229, 0.224, 0.225)
+CHECKPOINT_FORMAT = "csglab.checkpoint"
+CHECKPOINT_VERSION = 1
+
+
+def check_input_size(height: int, width: int) -> None:
+    """Raise ValueError unless an (height, width) image fits the encoder (both sides ≥ 32 px)."""
+    if int(height) < MIN_SIZE or int(width) < MIN_SIZE:
+        raise ValueError(
+            f"the ResNet-18 encoder needs images of at least {MIN_SIZE}x{MIN_SIZE} pixels (it "
+            f"downsamples by 32); got {width}x{height}. Resize the frame (RGBDFrame.resized) first.")
+
+
+def prepare_input(frame: RGBDFrame, normalisation: Normalisation) -> Tensor:
+    """The (4, H, W) float32 network input of ``frame``.
+
+    Channels 0–2: (rgb/255 − mean) / std (ImageNet statistics). Channel 3: depth in the frame's
+    normalised units, D = 2·(z − c_z)·s (s = ``normalisation.scale``, c = its centre), so valid
+    depth lies in [−1, 1]; invalid pixels get ``INVALID_DEPTH``.
+    """
+    check_input_size(frame.height, frame.width)
+    rgb = torch.from_numpy(np.ascontiguousarray(frame.rgb)).permute(2, 0, 1).float() / 255.0
+    mean = torch.tensor(RGB_MEAN).view(3, 1, 1)
+    std = torch.tensor(RGB_STD).view(3, 1, 1)
+    rgb = (rgb - mean) / std
+    z = torch.from_numpy(frame.depth.astype(np.float32))
+    d = 2.0 * (z - float(normalisation.center[2])) * float(normalisation.scale)
+    d = torch.where(torch.from_numpy(frame.valid), d, torch.full_like(d, INVALID_DEPTH))
+    return torch.cat((rgb, d[None]), 0).contiguous()
+
+
+def _rgbd_resnet18() -> nn.Module:
+    """torchvision's ResNet-18 (no pretrained weights) whose first conv takes RGB-D.
+
+    The 4-channel conv keeps the RGB filters of the standard init and gives the depth channel the
+    mean of the three RGB filters (the usual way to widen a first layer, also right should
+    pretrained RGB weights ever be loaded). The classifier is removed: the output is the 512-d
+    globally average-pooled feature.
+    """
+    enc = torchvision.models.resnet18(weights=None)
+    old = enc.conv1
+    conv = nn.Conv2d(4, old.out_channels, kernel_size=old.kernel_size, stride=old.stride,
+                     padding=old.padding, bias=False)
+    with torch.no_grad():
+        conv.weight[:, :3] = old.weight
+        conv.weight[:, 3:] = old.weight.mean(1, keepdim=True)
+    enc.conv1 = conv
+    enc.fc = nn.Identity()
+    return enc
+
+
+class PrimitiveNet(nn.Module):
+    """ResNet-18 RGB-D encoder + MLP decoder → ``Primitives(k_total, k_neg, faces, mode)``.
+
+    ``forward(x)`` maps a (B, 4, H, W) batch to the flat parameters (B, K·L) in float32 (the
+    decoder always runs in float32, outside any autocast); ``predict(x)`` decodes them to
+    Primitives with batch shape (B,). ``seed`` fixes the initial weights and the start spread.
+    """
+
+    def __init__(self, k_total: int, k_neg: int = 0, faces: int = 6, mode: str | None = None,
+                 seed: int = 0, head_gain: float = 0.01) -> None:
+        super().__init__()
+        mode = default_mode(faces) if mode is None else mode
+        start = Primitives.random(k_total=k_total, k_neg=k_neg, faces=faces, seed=seed, mode=mode)
+        self.k_total, self.k_neg, self.faces, self.mode = k_total, k_neg, faces, mode
+        self.out_size = k_total * layout_size(faces, mode)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            self.encoder = _rgbd_resnet18()
+            layers: list[nn.Module] = []
+            width = 512
+            for size in DECODER_SIZES:
+                layers += [nn.Linear(width, size), nn.LeakyReLU(0.01)]
+                width = size
+            self.decoder = nn.Sequential(*layers)
+            self.head = nn.Linear(width, self.out_size)
+        # channels-last lets oneDNN use its fast (AMX / AVX-512) bf16 convolutions: ~10x on CPU.
+        self.encoder.to(memory_format=torch.channels_last)
+        with torch.no_grad():
+            self.head.weight.mul_(head_gain)
+            self.head.bias.copy_(start.to_flat().reshape(-1))
+
+    @property
+    def key(self) -> tuple[int, int, int, str]:
+        """(k_total, k_neg, faces, mode): what a checkpoint must match."""
+        return (self.k_total, self.k_neg, self.faces, self.mode)
+
+    def forward(self, x: Tensor) -> Tensor:
+        if x.dim() != 4 or x.shape[1] != 4:
+            raise ValueError(f"input must be a (B, 4, H, W) RGB-D batch, got shape {tuple(x.shape)}")
+        check_input_size(x.shape[-2], x.shape[-1])
+        feat = self.encoder(x.contiguous(memory_format=torch.channels_last))
+        with torch.autocast(device_type=x.device.type, enabled=False):
+            return self.head(self.decoder(feat.float()))
+
+    def decode(self, flat: Tensor) -> Primitives:
+        """Flat parameters (B, K·L) → Primitives with batch shape (B,)."""
+        return Primitives.from_flat(flat, self.k_total, self.k_neg, self.faces, self.mode)
+
+    def predict(self, x: Tensor) -> Primitives:
+        """Primitives for a (B, 4, H, W) batch or one (4, H, W) input (then no batch shape)."""
+        single = x.dim() == 3
+        flat = self(x[None] if single else x)
+        return self.decode(flat[0] if single else flat)
+
+    def config(self) -> dict[str, Any]:
+        """The constructor arguments that define this model (stored in checkpoints)."""
+        return {"k_total": self.k_total, "k_neg": self.k_neg, "faces": self.faces, "mode": self.mode}
+
+
+# ---------------------------------------------------------------------------------- checkpoints
+
+
+def library_versions() -> dict[str, str]:
+    """Versions of the libraries a checkpoint was written with."""
+    import csglab
+
+    return {"csglab": str(csglab.__version__), "torch": str(torch.__version__),
+            "torchvision": str(torchvision.__version__), "numpy": str(np.__version__),
+            "python": platform.python_version()}
+
+
+def save_checkpoint(path: str | os.PathLike, model: PrimitiveNet, config: dict[str, Any] | None = None,
+                    *, force: bool = False, **extra: Any) -> Path:
+    """Write ``model`` (weights, model + training ``config``, format version, library versions and any
+    ``extra`` entries such as the optimiser state or the step) to ``path`` atomically: into a temporary
+    file beside it, then ``os.replace``. Refuses to overwrite an existing file unless ``force``."""
+    path = Path(path)
+    if path.exists() and not force:
+        raise ValueError(f"checkpoint {path} already exists; pass force=True (CLI: --force) to overwrite")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "format": CHECKPOINT_FORMAT, "format_version": CHECKPOINT_VERSION,
+        "model": model.config(), "config": dict(config or {}), "versions": library_versions(),
+        "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()}, **extra,
+    }
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(payload, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def load_checkpoint(path: str | os.PathLike, k_total: int | None = None, k_neg: int | None = None,
+                    faces: int | None = None, map_location: str | torch.device = "cpu",
+                    ) -> tuple[PrimitiveNet, dict[str, Any]]:
+    """Load a checkpoint written by `save_checkpoint`: (model in eval mode, the whole payload).
+
+    Raises ValueError, with one clear message, for a missing, corrupt or truncated file, another
+    format or format version, or a model for another (k_total, k_neg, faces) than asked for.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"checkpoint {path} does not exist")
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as e:  # torch raises RuntimeError, UnpicklingError, EOFError, ... on bad bytes
+        raise ValueError(f"checkpoint {path} is corrupt or truncated (torch.load failed: "
+                         f"{type(e).__name__})") from e
+    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path} is not a csglab checkpoint (missing format {CHECKPOINT_FORMAT!r})")
+    if ckpt.get("format_version") != CHECKPOINT_VERSION:
+        raise ValueError(f"checkpoint {path} has format version {ckpt.get('format_version')!r}; this "
+                         f"csglab reads version {CHECKPOINT_VERSION} (retrain or use a matching csglab)")
+    cfg = ckpt.get("model", {})
+    try:
+        got = (int(cfg["k_total"]), int(cfg["k_neg"]), int(cfg["faces"]))
+        mode = str(cfg["mode"])
+    except (KeyError, TypeError, ValueError):
+        raise ValueError(f"checkpoint {path} has a malformed model config: {cfg!r}") from None
+    for name, want, have in zip(("k_total", "k_neg", "faces"), (k_total, k_neg, faces), got, strict=True):
+        if want is not None and want != have:
+            raise ValueError(
+                f"checkpoint {path} is a model for (k_total, k_neg, faces) = {got}, not {name}={want}; "
+                "one network is trained per (K_total, K−, faces)")
+    model = PrimitiveNet(*got, mode=mode)
+    try:
+        model.load_state_dict(ckpt["state_dict"])
+    except (KeyError, RuntimeError) as e:
+        raise ValueError(f"checkpoint {path}: weights do not fit a {model.key} model ({e})") from None
+    model.to(map_location).eval()
+    return model, ckpt
