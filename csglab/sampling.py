@@ -50,7 +50,7 @@ KIND_INSIDE, KIND_OUTSIDE, KIND_FREE = 0, 1, 2
 ArrayT = TypeVar("ArrayT", np.ndarray, torch.Tensor)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Normalisation:
     """Similarity from camera-frame metres to normalised units.
 
@@ -67,6 +67,14 @@ class Normalisation:
             raise ValueError(f"invalid normalisation: center={c}, scale={self.scale}")
         object.__setattr__(self, "center", c)
         object.__setattr__(self, "scale", float(self.scale))
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Normalisation):
+            return NotImplemented
+        return self.scale == other.scale and bool(np.array_equal(self.center, other.center))
+
+    def __hash__(self) -> int:
+        return hash((self.scale, tuple(self.center.tolist())))
 
     def _center_like(self, points: ArrayT) -> ArrayT:
         if isinstance(points, torch.Tensor):
