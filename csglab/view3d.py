@@ -1,0 +1,61 @@
+"""Off-screen pyvista views of meshes and primitive sets, returned as RGB images.
+
+Rendering is off-screen (no display needed): set VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow for
+headless machines (``make test`` does). The image is shown with matplotlib, so notebooks look the
+same in JupyterLab, under nbval and in exported HTML.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+if sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
+    # no X server: render through EGL instead of failing over to X (must precede importing VTK)
+    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+
+import numpy as np  # noqa: E402
+import pyvista as pv  # noqa: E402
+import trimesh  # noqa: E402
+
+from csglab import mesh as M  # noqa: E402
+from csglab.primitives import Primitives  # noqa: E402
+
+
+def to_pyvista(mesh: trimesh.Trimesh) -> pv.PolyData:
+    """A trimesh as pyvista PolyData, carrying its face colours as 'rgba' cell data."""
+    faces = np.column_stack((np.full(len(mesh.faces), 3), mesh.faces)).ravel()
+    poly = pv.PolyData(np.asarray(mesh.vertices), faces)
+    colours = getattr(mesh.visual, "face_colors", None)
+    if colours is not None and len(colours) == len(mesh.faces):
+        poly.cell_data["rgba"] = np.asarray(colours, dtype=np.uint8)
+    return poly
+
+
+def mesh_image(meshes: trimesh.Trimesh | list[trimesh.Trimesh], window_size=(480, 400),
+               view: tuple[float, float, float] = (1.6, 1.1, 2.2), colour: str | None = None,
+               opacity: float = 1.0, edges: bool = False) -> np.ndarray:
+    """Render one or more meshes off-screen from direction ``view`` (towards the centre): (H, W, 3) uint8.
+    Meshes with face colours keep them unless ``colour`` is given."""
+    meshes = [meshes] if isinstance(meshes, trimesh.Trimesh) else list(meshes)
+    plotter = pv.Plotter(off_screen=True, window_size=list(window_size))
+    plotter.set_background("white")
+    for m in meshes:
+        poly = to_pyvista(m)
+        if colour is None and "rgba" in poly.cell_data:
+            plotter.add_mesh(poly, scalars="rgba", rgba=True, opacity=opacity, show_edges=edges,
+                             smooth_shading=False)
+        else:
+            plotter.add_mesh(poly, color=colour or "tan", opacity=opacity, show_edges=edges)
+    centre = np.mean([m.bounds.mean(0) for m in meshes], axis=0)
+    radius = max(float(np.linalg.norm(m.extents)) for m in meshes)
+    direction = np.asarray(view, dtype=float) / np.linalg.norm(view)
+    plotter.camera_position = [tuple(centre + 2.0 * radius * direction), tuple(centre), (0, 0, 1)]
+    image = plotter.screenshot(return_img=True)
+    plotter.close()
+    return np.asarray(image)
+
+
+def primitives_image(prims: Primitives, resolution: int = 96, **kw) -> np.ndarray:
+    """`mesh_image` of the CSG of ``prims`` (marching cubes, coloured by answering primitive)."""
+    return mesh_image(M.extract(prims, resolution=resolution), **kw)

@@ -1,0 +1,62 @@
+import ipywidgets
+import matplotlib
+import numpy as np
+import pytest
+import torch
+
+from csglab import view3d, widgets
+
+matplotlib.use("Agg")
+
+
+def test_slice_points_plane():
+    pts = widgets.slice_points("y", 0.25, extent=1.0, resolution=5)
+    assert pts.shape == (25, 3)
+    assert torch.all(pts[:, 1] == 0.25)
+    assert float(pts[:, 0].min()) == -1.0 and float(pts[:, 2].max()) == 1.0
+
+
+def test_slice_field_of_cube(cube_minus_cube):
+    occ = widgets.slice_field(cube_minus_cube, "occupancy", "z", -0.25, extent=1.0, resolution=41)
+    assert occ.shape == (41, 41)
+    # z = −0.25 lies below C′: the slice is the full square |x|, |y| < 0.5 (grid step 0.05)
+    assert occ[20, 20] > 0.99 and occ[26, 26] > 0.99  # (0, 0) and (0.3, 0.3)
+    assert occ[36, 20] < 0.01  # (0, 0.8) is outside
+    sd = widgets.slice_field(cube_minus_cube, "sdf", "z", -0.25, resolution=41)
+    assert sd[20, 20] < 0 and sd[0, 0] > 0
+
+
+def test_corner_profile_shows_delta():
+    soft, sharp = widgets.corner_profile(100.0), widgets.corner_profile(300.0)
+    assert np.all(soft["phi"] >= soft["max_h"] - 1e-6)
+    # on the edge two faces are equally active and the rest far away: Φ − max h = log(2)/δ
+    i = np.argmin(np.abs(soft["t"] - 0.5))
+    assert abs((soft["phi"] - soft["max_h"])[i] - np.log(2) / 100.0) < 1e-3
+    assert sharp["phi"][i] < soft["phi"][i]
+
+
+def test_smoothing_figure_and_app():
+    fig = widgets.smoothing_figure(delta=20.0, sigma=75.0, resolution=40)
+    assert len(fig.axes) == 3  # slice, profile and its twin axis
+    app = widgets.smoothing_app()
+    assert isinstance(app, ipywidgets.interactive)
+    names = {getattr(w, "description", "") for w in app.children}
+    assert {"δ (sharpness)", "σ (slope)"} <= names
+    with pytest.raises(ValueError, match="> 0"):
+        widgets.smoothing_figure(delta=0.0)
+
+
+def test_bad_slice_arguments(cube_minus_cube):
+    with pytest.raises(ValueError, match="axis"):
+        widgets.slice_points("w")
+    with pytest.raises(ValueError, match="field"):
+        widgets.slice_field(cube_minus_cube, "colour")
+
+
+def test_mesh_image_off_screen(cube_minus_cube):
+    img = view3d.primitives_image(cube_minus_cube, resolution=24, window_size=(120, 100))
+    assert img.shape == (100, 120, 3) and img.dtype == np.uint8
+    assert img.min() < 200  # something other than the white background was drawn
+    img2 = view3d.mesh_image([view3d.M.box_with_hole(), view3d.M.table()], window_size=(80, 60),
+                             colour="red")
+    assert img2.shape == (60, 80, 3)
