@@ -4,6 +4,8 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.csglab-installed
 JUPYTER_ARGS ?=
+# root (containers, CI) needs --allow-root; nobody else gets it
+ROOT_FLAG := $(if $(filter 0,$(shell id -u)),--allow-root,)
 # Headless rendering for pyvista / VTK (EGL, no display), quick sizes for the notebook tests.
 TEST_ENV := CSGLAB_QUICK=1 VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow PYVISTA_OFF_SCREEN=true \
 	MPLBACKEND=Agg PYTHONHASHSEED=0
@@ -17,7 +19,7 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 lab: $(STAMP)
-	$(BIN)/jupyter lab --notebook-dir=notebooks $(JUPYTER_ARGS)
+	$(BIN)/jupyter lab --notebook-dir=notebooks $(ROOT_FLAG) $(JUPYTER_ARGS)
 
 test: unit notebooks
 
