@@ -118,7 +118,7 @@ class Camera:
         )
 
     @property
-    def K(self) -> np.ndarray:  # noqa: N802 - the standard name of the intrinsic matrix
+    def K(self) -> np.ndarray:
         """3x3 intrinsic matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]."""
         return np.array(
             [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]], dtype=np.float64
@@ -269,7 +269,7 @@ class RGBDFrame:
     def resized(self, width: int, height: int) -> RGBDFrame:
         """The frame at ``width`` x ``height`` with intrinsics from :meth:`Camera.scaled`.
 
-        RGB uses area / bilinear resampling; depth, validity, labels and normals use
+        RGB uses area (shrinking) or bilinear (enlarging) resampling; depth, validity, labels and normals use
         nearest neighbour (never mixing a valid depth with a hole or two objects).
         """
         if (width, height) == (self.width, self.height):
@@ -282,7 +282,9 @@ class RGBDFrame:
         def near(a: np.ndarray | None) -> np.ndarray | None:
             return None if a is None else a[src_v][:, src_u].copy()
 
-        rgb = np.asarray(Image.fromarray(self.rgb).resize((width, height), Image.Resampling.BOX))
+        down = width <= self.width and height <= self.height
+        resample = Image.Resampling.BOX if down else Image.Resampling.BILINEAR
+        rgb = np.asarray(Image.fromarray(self.rgb).resize((width, height), resample))
         return RGBDFrame(
             rgb=rgb,
             depth=near(self.depth),

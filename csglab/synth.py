@@ -28,6 +28,7 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import trimesh
@@ -352,7 +353,8 @@ def make_object_scene(name: str, floor: bool = True) -> Scene:
 # --------------------------------------------------------------------------- rendering
 
 
-def _intersector(mesh: trimesh.Trimesh):  # noqa: ANN202 - trimesh ray backends share no base
+def _intersector(mesh: trimesh.Trimesh) -> Any:
+    """Embree (embreex) ray caster when installed, else trimesh's pure-numpy one."""
     if trimesh.ray.has_embree:
         from trimesh.ray.ray_pyembree import RayMeshIntersector
 

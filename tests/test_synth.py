@@ -128,3 +128,12 @@ def test_generate_rooms_into_cache(tmp_path, monkeypatch):
     assert (root / "room_000000" / "rgb.png").stat().st_mtime_ns == stamp
     with pytest.raises(ValueError, match="reserved"):
         synth.generate_rooms(1, tmp_path, stream="sample")
+
+
+def test_fallback_ray_caster_matches_embree(monkeypatch):
+    scene, cam = synth.make_room(2), NYU_CAMERA.scaled(40, 30)
+    fast = synth.render_scene(scene, cam)
+    monkeypatch.setattr(trimesh.ray, "has_embree", False)
+    slow = synth.render_scene(scene, cam)
+    np.testing.assert_allclose(slow.depth, fast.depth, atol=1e-6)
+    assert np.array_equal(slow.labels, fast.labels)
