@@ -59,3 +59,22 @@ def mesh_image(meshes: trimesh.Trimesh | list[trimesh.Trimesh], window_size=(480
 def primitives_image(prims: Primitives, resolution: int = 96, **kw) -> np.ndarray:
     """`mesh_image` of the CSG of ``prims`` (marching cubes, coloured by answering primitive)."""
     return mesh_image(M.extract(prims, resolution=resolution), **kw)
+
+
+def points_image(clouds: list[tuple[np.ndarray, np.ndarray]], window_size=(420, 330),
+                 eye: tuple[float, float, float] = (0.9, -1.3, -1.6), point_size: float = 2.0) -> np.ndarray:
+    """Render point clouds [(points (N, 3), rgb uint8 (N, 3)), …] off-screen: (H, W, 3) uint8.
+
+    Points are in normalised camera coordinates (y down), seen from ``eye`` towards the origin."""
+    plotter = pv.Plotter(off_screen=True, window_size=list(window_size))
+    plotter.set_background("#e8ecf0")
+    for pts, rgb in clouds:
+        pts = np.asarray(pts, np.float32)
+        if pts.ndim != 2 or pts.shape[1] != 3 or len(rgb) != len(pts):
+            raise ValueError("each cloud is (points (N, 3), rgb (N, 3)) with matching N")
+        if len(pts):
+            plotter.add_points(pts, scalars=np.asarray(rgb, np.uint8), rgb=True, point_size=point_size)
+    plotter.camera_position = [eye, (0.0, 0.0, 0.0), (0.0, -1.0, 0.0)]
+    image = plotter.screenshot(return_img=True)
+    plotter.close()
+    return np.asarray(image)

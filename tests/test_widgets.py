@@ -60,3 +60,11 @@ def test_mesh_image_off_screen(cube_minus_cube):
     img2 = view3d.mesh_image([view3d.M.box_with_hole(), view3d.M.table()], window_size=(80, 60),
                              colour="red")
     assert img2.shape == (60, 80, 3)
+
+
+def test_points_image():
+    pts = np.random.default_rng(0).uniform(-0.5, 0.5, (200, 3))
+    img = view3d.points_image([(pts, np.full((200, 3), 200, np.uint8))], window_size=(90, 70))
+    assert img.shape == (70, 90, 3)
+    with pytest.raises(ValueError, match="matching N"):
+        view3d.points_image([(pts, np.zeros((3, 3), np.uint8))])
