@@ -1,0 +1,128 @@
+"""Matplotlib panels for renderings: depth, normals and face-label colourings, and the CLI's 5-panel
+render.png (RGB | GT depth | fitted depth | normals | face labels).
+
+Figures are plain `matplotlib.figure.Figure` objects (no pyplot state, nothing to close; Jupyter shows
+them inline). The colourings are pure functions returning (H, W, 3) float RGB images in [0, 1]; pixels
+without a value (invalid depth, a ray that missed) are black. GT and fitted depth share one colour scale.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
+
+from csglab.data import RGBDFrame
+from csglab.render import Rendering
+from csglab.sampling import gt_normals
+
+__all__ = ["depth_image", "normal_image", "face_label_image", "render_panels", "compare_panels",
+           "save_figure", "save_render_png"]
+
+
+def depth_image(depth: np.ndarray, vmin: float | None = None, vmax: float | None = None,
+                cmap: str = "turbo") -> np.ndarray:
+    """Depth (H, W) in metres → RGB through ``cmap`` on [vmin, vmax] (default: the valid range); 0 → black."""
+    ok = depth > 0
+    if not ok.any():
+        return np.zeros((*depth.shape, 3))
+    lo = float(depth[ok].min()) if vmin is None else vmin
+    hi = float(depth[ok].max()) if vmax is None else vmax
+    rgb = matplotlib.colormaps[cmap](np.clip((depth - lo) / max(hi - lo, 1e-9), 0, 1))[..., :3]
+    return np.where(ok[..., None], rgb, 0.0)
+
+
+def normal_image(normals: np.ndarray) -> np.ndarray:
+    """Unit camera-frame normals (H, W, 3) → RGB (n + 1)/2; zero normals → black."""
+    ok = np.linalg.norm(normals, axis=-1) > 0.5
+    return np.where(ok[..., None], np.clip((normals + 1) / 2, 0, 1), 0.0)
+
+
+def face_label_image(faces: np.ndarray, seed: int = 0) -> np.ndarray:
+    """Face-label triples (H, W, 3) → one random colour per distinct triple; −1 (no hit) → black."""
+    hit = faces[..., 0] >= 0
+    out = np.zeros((*faces.shape[:2], 3))
+    if hit.any():
+        uniq, inv = np.unique(faces[hit].reshape(-1, 3), axis=0, return_inverse=True)
+        colours = np.random.default_rng(seed).uniform(0.15, 1.0, (len(uniq), 3))
+        out[hit] = colours[inv.reshape(-1)]
+    return out
+
+
+def _depth_range(frame: RGBDFrame) -> tuple[float, float]:
+    d = frame.depth[frame.valid]
+    return float(d.min()), float(d.max())
+
+
+def _show(ax, img, title: str) -> None:
+    ax.imshow(img, interpolation="nearest")
+    ax.set_title(title, fontsize=9)
+    ax.set_axis_off()
+
+
+def render_panels(frame: RGBDFrame, rendering: Rendering, title: str | None = None) -> Figure:
+    """RGB | GT depth | fitted depth | normals | face labels, in one row (what ``render.png`` shows)."""
+    lo, hi = _depth_range(frame)
+    fig = Figure(figsize=(15, 3.2), layout="constrained")
+    axes = fig.subplots(1, 5)
+    _show(axes[0], frame.rgb, "RGB")
+    _show(axes[1], depth_image(frame.depth, lo, hi), f"GT depth ({lo:.1f}–{hi:.1f} m)")
+    _show(axes[2], depth_image(rendering.depth, lo, hi), "fitted depth")
+    _show(axes[3], normal_image(rendering.normals), "fitted normals")
+    n = len(np.unique(rendering.faces[rendering.mask].reshape(-1, 3), axis=0))
+    _show(axes[4], face_label_image(rendering.faces), f"face labels ({n})")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return fig
+
+
+def compare_panels(frame: RGBDFrame, rendering: Rendering, title: str | None = None) -> Figure:
+    """Ground truth (top: RGB, depth, normals, labels) above the fit (depth, normals, face labels,
+    |depth error|/depth), on shared scales."""
+    lo, hi = _depth_range(frame)
+    gtn = frame.normals if frame.normals is not None else gt_normals(frame)
+    rel = np.where(frame.valid, np.abs(rendering.depth - frame.depth) / np.maximum(frame.depth, 1e-9), 0)
+    fig = Figure(figsize=(12, 5.4), layout="constrained")
+    ax = fig.subplots(2, 4)
+    _show(ax[0, 0], frame.rgb, "RGB")
+    _show(ax[0, 1], depth_image(frame.depth, lo, hi), "GT depth")
+    _show(ax[0, 2], normal_image(gtn), "GT normals")
+    if frame.labels is not None:
+        lab = np.stack([frame.labels, np.zeros_like(frame.labels), np.zeros_like(frame.labels)], -1)
+        _show(ax[0, 3], face_label_image(np.where(frame.labels[..., None] > 0, lab, -1), seed=1), "GT labels")
+    else:
+        ax[0, 3].set_axis_off()
+    _show(ax[1, 0], depth_image(rendering.depth, lo, hi), "fitted depth")
+    _show(ax[1, 1], normal_image(rendering.normals), "fitted normals")
+    _show(ax[1, 2], face_label_image(rendering.faces), "face labels")
+    im = ax[1, 3].imshow(rel, cmap="magma", vmin=0, vmax=0.2, interpolation="nearest")
+    ax[1, 3].set_title("|d̂ − d| / d", fontsize=9)
+    ax[1, 3].set_axis_off()
+    fig.colorbar(im, ax=ax[1, 3], shrink=0.8)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return fig
+
+
+def save_figure(fig: Figure, path: str | os.PathLike, dpi: int = 100) -> Path:
+    """Write a figure as PNG atomically (temp file in the same folder + os.replace)."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        fig.savefig(tmp, format="png", dpi=dpi)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def save_render_png(path: str | os.PathLike, frame: RGBDFrame, rendering: Rendering,
+                    title: str | None = None) -> Path:
+    """`render_panels` written to ``path``."""
+    return save_figure(render_panels(frame, rendering, title), path)
