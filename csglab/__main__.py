@@ -1,0 +1,5 @@
+"""``python -m csglab`` runs the command line (`csglab.cli.main`)."""
+
+from csglab.cli import main
+
+raise SystemExit(main())

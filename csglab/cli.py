@@ -1,0 +1,254 @@
+"""Command line: ``python -m csglab fit …`` (also installed as ``csglab``).
+
+    csglab fit (--sample NAME | --rgb PATH --depth PATH --camera PATH) --k-total K --k-neg N
+               [--faces 6] [--steps 1000] [--seed 0] [--size 320x240] [--n-free 1000000]
+               [--device cpu] [--mesh-resolution 128] [--quiet] --out DIR
+
+fits K primitives (the last N negative) to one RGB-D frame by descent from a random start (paper supp.
+"Primitives by Descent Alone"), renders them and writes, atomically (temp file + rename), into DIR:
+
+* ``metrics.json``: every key of `csglab.metrics.KEYS`, ``seconds`` (wall time of the whole fit:
+  sampling, descent, render, metrics), ``seconds_polish``, ``seconds_render`` and the run's settings
+  (k_total, k_neg, faces, steps, seed, size, n_free, source).
+* ``primitives.json``: format ``csglab.fit/1`` — ``{"format", "primitives": Primitives.to_dict(),
+  "normalisation": {"center": [3 floats, metres], "scale": float}, "camera": Camera.to_dict(),
+  "frame_shape": [H, W], "source": str}``. The primitives live in the normalised frame
+  ``(metric − center)·scale`` of the camera frame (OpenCV: x right, y down, z forward). `load_primitives`
+  reads it back.
+* ``mesh.glb``: marching cubes of the fit (`csglab.mesh.extract`) in camera-frame metres.
+* ``render.png``: RGB | GT depth | fitted depth | normals | face labels (`csglab.viz.render_panels`).
+
+Bad options and bad files end with one line on stderr and exit status 2. Subcommands share the input
+options (`_add_input_args`), so ``train`` and ``fit --checkpoint PATH`` can be added beside ``fit``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+EXIT_USAGE = 2
+FIT_FORMAT = "csglab.fit/1"
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, with errors as one line on stderr (``csglab fit: error: …``) and exit status 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {' '.join(message.split())}\n")
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"size must look like 320x240, got {text!r}") from None
+    if w <= 0 or h <= 0:
+        raise argparse.ArgumentTypeError(f"size must be positive, got {text!r}")
+    return w, h
+
+
+def _positive(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {v}")
+    return v
+
+
+def _non_negative(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be ≥ 0, got {v}")
+    return v
+
+
+def _add_input_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("input frame (either --sample, or --rgb, --depth and --camera together)")
+    g.add_argument("--sample", metavar="NAME", help="a frame of data_samples/ (e.g. room_000)")
+    g.add_argument("--rgb", metavar="PATH", type=Path, help="RGB image (PNG or JPEG)")
+    g.add_argument("--depth", metavar="PATH", type=Path,
+                   help="depth: 16-bit PNG in camera.json's depth_scale units (0 = invalid) or .npy metres")
+    g.add_argument("--camera", metavar="PATH", type=Path,
+                   help="camera JSON with fx, fy, cx, cy, width, height (and depth_scale, default 1000)")
+    g.add_argument("--size", metavar="WxH", type=_size, default=(320, 240),
+                   help="resize the frame (intrinsics follow) to this size before fitting (default 320x240, "
+                        "the paper's)")
+
+
+def _add_model_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("primitives")
+    g.add_argument("--k-total", metavar="K", type=_positive, required=True, help="number of primitives")
+    g.add_argument("--k-neg", metavar="N", type=_non_negative, required=True,
+                   help="how many of them are negative (0 ≤ N < K)")
+    g.add_argument("--faces", metavar="F", type=_positive, default=6,
+                   help="faces per primitive: 6 = the paper's parallelepipeds, others general polytopes")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="csglab", description="csglab: convex decomposition with negative primitives.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    fit = sub.add_parser("fit", help="fit primitives to one RGB-D frame by descent from a random start",
+                         description="Fit primitives to one RGB-D frame by descent from a random start and "
+                                     "write metrics.json, primitives.json, mesh.glb and render.png to --out.")
+    _add_input_args(fit)
+    _add_model_args(fit)
+    g = fit.add_argument_group("descent")
+    g.add_argument("--steps", metavar="S", type=_positive, default=1000,
+                   help="AdamW steps (default 1000: a random start needs about that many)")
+    g.add_argument("--seed", metavar="SEED", type=int, default=0, help="seed of the start and the sampling")
+    g.add_argument("--n-free", metavar="N", type=_positive, default=1_000_000,
+                   help="free-space samples drawn in the bounding box (default 1000000, the paper's)")
+    g.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda (default cpu)")
+    o = fit.add_argument_group("output")
+    o.add_argument("--out", metavar="DIR", type=Path, required=True,
+                   help="output folder (created if missing; its four files are replaced)")
+    o.add_argument("--mesh-resolution", metavar="R", type=_positive, default=128,
+                   help="marching-cubes grid size of mesh.glb (default 128)")
+    o.add_argument("--quiet", action="store_true", help="no progress bar")
+    fit.set_defaults(run=run_fit)
+    return parser
+
+
+def _load_frame(args: argparse.Namespace):
+    from csglab.data import load_rgbd, load_sample
+
+    files = (args.rgb, args.depth, args.camera)
+    if args.sample is not None:
+        if any(f is not None for f in files):
+            raise ValueError("give either --sample or --rgb/--depth/--camera, not both")
+        frame, source = load_sample(args.sample), f"sample:{args.sample}"
+    elif all(f is not None for f in files):
+        frame, source = load_rgbd(*files, name=args.rgb.stem), f"rgbd:{args.rgb}"
+    else:
+        raise ValueError("an input frame is needed: --sample NAME, or --rgb, --depth and --camera together")
+    w, h = args.size
+    return (frame if (frame.width, frame.height) == (w, h) else frame.resized(w, h)), source
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _json_bytes(obj) -> bytes:
+    return (json.dumps(obj, indent=2, allow_nan=False) + "\n").encode()
+
+
+def save_primitives(path: Path, prims, normalisation, camera, frame_shape, source: str = "") -> None:
+    """Write the ``csglab.fit/1`` document (module docstring) atomically."""
+    doc = {"format": FIT_FORMAT, "primitives": prims.detach().to("cpu").to_dict(),
+           "normalisation": normalisation.to_dict(), "camera": camera.to_dict(),
+           "frame_shape": [int(frame_shape[0]), int(frame_shape[1])], "source": source}
+    _write_atomic(Path(path), _json_bytes(doc))
+
+
+def load_primitives(path: str | os.PathLike):
+    """Read a ``primitives.json`` written by ``csglab fit``: (Primitives, Normalisation, Camera).
+
+    A bare ``csglab.primitives/1`` document (`Primitives.to_dict`) loads too, with the identity
+    normalisation and camera None."""
+    from csglab.data import Camera, MissingFileError
+    from csglab.primitives import Primitives
+    from csglab.sampling import Normalisation
+
+    p = Path(path)
+    if not p.is_file():
+        raise MissingFileError(f"missing file: {p}")
+    try:
+        doc = json.loads(p.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{p} is not valid JSON: {e}") from None
+    if isinstance(doc, dict) and doc.get("format") == "csglab.primitives/1":
+        return Primitives.from_dict(doc), Normalisation(center=np.zeros(3), scale=1.0), None
+    if not isinstance(doc, dict) or doc.get("format") != FIT_FORMAT:
+        raise ValueError(f"{p} is not a {FIT_FORMAT} document (missing or wrong 'format')")
+    try:
+        return (Primitives.from_dict(doc["primitives"]), Normalisation.from_dict(doc["normalisation"]),
+                Camera.from_dict(doc["camera"]))
+    except (KeyError, TypeError) as e:
+        raise ValueError(f"{p}: malformed {FIT_FORMAT} document: {e}") from None
+
+
+def _metric_mesh(prims, normalisation, resolution: int):
+    from csglab.mesh import extract
+
+    mesh = extract(prims, resolution=resolution)
+    m = np.eye(4) / normalisation.scale
+    m[3, 3] = 1.0
+    m[:3, 3] = normalisation.center
+    return mesh.apply_transform(m)
+
+
+def run_fit(args: argparse.Namespace) -> int:
+    from csglab.fit import polish, random_start
+    from csglab.mesh import export
+    from csglab.metrics import evaluate
+    from csglab.primitives import Primitives
+    from csglab.render import render
+    from csglab.sampling import make_samples
+    from csglab.viz import save_render_png
+
+    Primitives.random(args.k_total, args.k_neg, args.faces)  # validates the counts before any work
+    t_start = time.perf_counter()
+    frame, source = _load_frame(args)
+    out = Path(args.out)
+    names = ("metrics.json", "primitives.json", "mesh.glb", "render.png")
+    inputs = {Path(f).resolve() for f in (args.rgb, args.depth, args.camera) if f is not None}
+    if any((out / n).resolve() in inputs for n in names):
+        raise ValueError(f"--out {out} would overwrite an input file")
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} exists and is not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    device = torch.device(args.device)
+    samples = make_samples(frame, n_free=args.n_free, seed=args.seed)
+    start = random_start(args.k_total, args.k_neg, args.faces, seed=args.seed, samples=samples)
+    fit = polish(start.to(device), samples.to(device), steps=args.steps, seed=args.seed,
+                 progress=not args.quiet, frame=frame)
+    prims, norm = fit.primitives.detach(), samples.normalisation
+    rendering = render(prims, frame.camera, frame.height, frame.width, normalisation=norm)
+    metrics = evaluate(frame, rendering, prims.to("cpu"), norm)
+    prims = prims.to("cpu")
+    save_primitives(out / "primitives.json", prims, norm, frame.camera, (frame.height, frame.width), source)
+    export(_metric_mesh(prims, norm, args.mesh_resolution), out / "mesh.glb")
+    title = f"{source}  K={args.k_total}, K−={args.k_neg}, {args.steps} steps: AbsRel {metrics['absrel']:.4f}"
+    save_render_png(out / "render.png", frame, rendering, title)
+    metrics.update(seconds=time.perf_counter() - t_start, seconds_polish=fit.seconds,
+                   seconds_render=rendering.seconds, k_total=args.k_total, k_neg=args.k_neg,
+                   faces=args.faces, steps=args.steps, seed=args.seed, size=list(args.size),
+                   n_free=args.n_free, source=source)
+    _write_atomic(out / "metrics.json", _json_bytes(metrics))
+    if not args.quiet:
+        print(f"AbsRel {metrics['absrel']:.4f}, normals {metrics['normal_mean']:.1f}°, "
+              f"{metrics['seconds']:.1f} s → {out}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: parse ``argv`` (default sys.argv[1:]), run the subcommand, return the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.run(args)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"csglab {args.command}: error: {' '.join(str(e).split())}", file=sys.stderr)
+        return EXIT_USAGE
