@@ -1,0 +1,70 @@
+"""The straightforward autograd implementation of the paper's losses and polishing loop.
+
+The comparison baseline for `csglab.losses` / `csglab.fit` (bench/bench_polish.py times both; the
+tests check that the fast losses and their gradients equal these). Every term is written exactly as
+its formula, on the dense (N, K, f) tensors, and autograd does the rest; see `csglab.losses` for the
+formulas and the paper sections.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from csglab.fit import lr_at
+from csglab.losses import KIND_FREE, TERMS, LossWeights
+from csglab.primitives import Primitives, halfspaces, smooth_max
+
+
+def reference_terms(prims: Primitives, points: Tensor, labels: Tensor, kind: Tensor,
+                    weights: LossWeights | None = None) -> dict[str, Tensor]:
+    """The loss terms of one (unbatched) primitive set, densely."""
+    w = weights or LossWeights()
+    phi = smooth_max(halfspaces(prims, points), prims.sharpness)  # (N, K)
+    c = torch.sigmoid(-w.sigma * phi)
+    kp = prims.k_pos
+    occ = c[:, :kp].amax(1)
+    if prims.k_neg:
+        occ = torch.relu(occ - c[:, kp:].amax(1))
+    err = (occ - labels).square()
+    free = kind == KIND_FREE
+    terms = {"sample": err[free].mean() if free.any() else err.sum() * 0,
+             "surface": err[~free].mean() if (~free).any() else err.sum() * 0}
+    for t in TERMS[2:]:
+        terms[t] = 0.0
+    occupied = labels > 0.5
+    for sl, guide in ((slice(0, kp), occupied), (slice(kp, None), ~occupied)):
+        if c[:, sl].shape[1] == 0:
+            continue
+        terms["overlap"] = terms["overlap"] + torch.relu(c[:, sl].sum(1) - w.tau).square().mean()
+        terms["unique"] = terms["unique"] + prims.offsets[sl].square().mean()
+        if guide.any():
+            g = min(w.guidance_k, int(guide.sum()))
+            top = (-phi[guide][:, sl]).topk(g, dim=0).values  # (G, Ks): −Φ of the G smallest Φ_k
+            terms["guidance"] = terms["guidance"] + torch.relu(-top).square().mean(0).mean()
+            d2 = torch.cdist(prims.center[sl], points[guide]).square()
+            terms["localisation"] = terms["localisation"] + d2.min(1).values.mean()
+        terms["manhattan"] = terms["manhattan"] + (1 - prims.normals[sl].square().amax(-1)).mean()
+    terms["total"] = w.total(terms)
+    return terms
+
+
+def reference_polish(prims: Primitives, points: Tensor, labels: Tensor, kind: Tensor, steps: int = 200,
+                     lr: float = 0.01, seed: int = 0, fraction: float = 0.1,
+                     weights: LossWeights | None = None) -> Primitives:
+    """AdamW on the flat vector with the paper's schedule, a fresh random ``fraction`` each step."""
+    raw = prims.to_flat().detach().clone().requires_grad_(True)
+    opt = torch.optim.AdamW([raw], lr=lr)
+    gen = torch.Generator().manual_seed(seed)
+    n = len(points)
+    k = max(1, round(fraction * n))
+    for step in range(steps):
+        for group in opt.param_groups:
+            group["lr"] = lr_at(step, steps, lr)
+        idx = torch.randperm(n, generator=gen)[:k]
+        p = Primitives.from_flat(raw, prims.k_total, prims.k_neg, prims.faces, prims.mode)
+        loss = reference_terms(p, points[idx], labels[idx], kind[idx], weights)["total"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return Primitives.from_flat(raw.detach(), prims.k_total, prims.k_neg, prims.faces, prims.mode)

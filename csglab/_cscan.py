@@ -1,0 +1,338 @@
+"""A fused C kernel for the no-grad "scan" of `csglab.losses` (CPU only, optional).
+
+For every point x and primitive k it evaluates h_i = n_i·x + b_i (b_i = d_i − n_i·c),
+Φ_k = m + log Σ_i exp(δ_k (h_i − m)) / δ_k (m = max_i h_i) and C_k = 1 / (1 + exp(σ Φ_k)),
+and keeps only what the losses need (see `csglab.losses.Scan`): per point the arg-min Φ over
+the positives and over the negatives and Σ_k C_k of each set; per primitive the G smallest Φ_k
+over its guidance points and the guidance point nearest to its centre. Nothing is stored per
+(point, primitive) pair, which is what makes it fast: the dense (N, K, f) tensors of the
+autograd reference never exist.
+
+The source is compiled once with the system C compiler (``cc -O3 -march=native -fopenmp``) into
+``csglab.data.cache_dir()/kernels`` and loaded with ctypes. Where there is no compiler, `load()`
+returns None and the losses use the equivalent chunked torch scan instead.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import torch
+
+SOURCE = r"""
+#include <float.h>
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <omp.h>
+#if defined(__SSE__)
+#include <xmmintrin.h>  /* flush denormals to zero inside the kernel only (they are ~100x slower) */
+#define FTZ_ON() unsigned int csr_saved = _mm_getcsr(); _mm_setcsr(csr_saved | 0x8040)
+#define FTZ_OFF() _mm_setcsr(csr_saved)
+#else
+#define FTZ_ON()
+#define FTZ_OFF()
+#endif
+
+#define LANES 16
+#define FMAX 64
+#define CLAMP80(u) ((u) > 80.f ? 80.f : ((u) < -80.f ? -80.f : (u)))
+
+static void top_insert(float *v, int32_t *ix, int G, float val, int32_t idx) {
+    /* v holds G values, v[0] is kept the largest: replace it and restore. */
+    v[0] = val; ix[0] = idx;
+    int w = 0;
+    for (int g = 1; g < G; g++) if (v[g] > v[w]) w = g;
+    if (w) { float t = v[0]; v[0] = v[w]; v[w] = t; int32_t u = ix[0]; ix[0] = ix[w]; ix[w] = u; }
+}
+
+/* Gradient buffer of one term: dn (K*F*3), db (K*F), dd (K). */
+#define GRAD_SIZE(K, F) ((int64_t)(K) * (F) * 4 + (K))
+
+/* Add gphi * dphi_k/dtheta to a gradient buffer g for one point (x, y, z) with phi_k's softmax
+   weights w_i and halfspaces h_i (stride LANES): dphi/dn_i = w_i x, dphi/db_i = w_i,
+   dphi/ddelta = sum_i w_i (h_i - phi) / delta. */
+static inline void add_grad(double *g, int K, int F, int k, float gphi, const float *w, const float *h,
+                            float phi, float dk, float x, float y, float z) {
+    float dd = 0.f;
+    for (int i = 0; i < F; i++) {
+        float gw = gphi * w[i * LANES];
+        double *g3 = g + ((int64_t)k * F + i) * 3;
+        g3[0] += gw * x; g3[1] += gw * y; g3[2] += gw * z;
+        g[(int64_t)K * F * 3 + (int64_t)k * F + i] += gw;
+        dd += gw * (h[i * LANES] - phi);
+    }
+    g[(int64_t)K * F * 4 + k] += dd / dk;
+}
+
+int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int K, int F, int kpos,
+             const float *nrm, const float *bias, const float *delta, const float *ctr,
+             float sigma, int G, float tau, int nthreads,
+             int32_t *arg_pos, float *sum_pos, int32_t *arg_neg, float *sum_neg,
+             float *topv, int32_t *topi, float *locv, int32_t *loci, double *vals, double *grads) {
+    if (F > FMAX) return -1;
+    int nblocks = (n + LANES - 1) / LANES;
+    int64_t R = GRAD_SIZE(K, F);
+    int failed = 0;
+    #pragma omp parallel num_threads(nthreads)
+    {
+        FTZ_ON();
+        int t = omp_get_thread_num();
+        float *tv = topv + (int64_t)t * K * G; int32_t *ti = topi + (int64_t)t * K * G;
+        float *lv = locv + (int64_t)t * K; int32_t *li = loci + (int64_t)t * K;
+        double *val = vals + 4 * t;            /* free SSE, surface SSE, overlap+, overlap- */
+        double *gs = grads + 3 * R * t;        /* gradients of: free SSE, surface SSE, overlap */
+        for (int j = 0; j < K * G; j++) { tv[j] = FLT_MAX; ti[j] = -1; }
+        for (int k = 0; k < K; k++) { lv[k] = FLT_MAX; li[k] = -1; }
+        for (int j = 0; j < 4; j++) val[j] = 0.0;
+        for (int64_t j = 0; j < 3 * R; j++) gs[j] = 0.0;
+        /* per block of 16 points and every primitive k: halfspaces H, softmax weights W, phi, C, dC/dphi */
+        float *H = malloc(sizeof(float) * K * F * LANES), *W = malloc(sizeof(float) * K * F * LANES);
+        float *PHI = malloc(sizeof(float) * K * LANES), *CK = malloc(sizeof(float) * K * LANES);
+        float *DC = malloc(sizeof(float) * K * LANES);
+        if (!H || !W || !PHI || !CK || !DC) {
+            #pragma omp atomic write
+            failed = 1;
+        }
+        float x[LANES], y[LANES], z[LANES], m[LANES], s[LANES];
+        float bp[LANES], bn[LANES], sp[LANES], sn[LANES], gp[LANES], gn[LANES], d2[LANES];
+        int32_t ap[LANES], an[LANES];
+        #pragma omp for schedule(static)
+        for (int blk = 0; blk < nblocks; blk++) {
+            if (failed) continue;
+            int base = blk * LANES;
+            int nl = n - base < LANES ? n - base : LANES;
+            for (int l = 0; l < LANES; l++) {
+                int p = base + (l < nl ? l : 0);
+                x[l] = pts[3 * p]; y[l] = pts[3 * p + 1]; z[l] = pts[3 * p + 2];
+                bp[l] = FLT_MAX; bn[l] = FLT_MAX; sp[l] = 0.f; sn[l] = 0.f; ap[l] = 0; an[l] = kpos;
+                /* padding lanes (l >= nl) never guide */
+                gp[l] = l < nl && lab[p] > 0.5f; gn[l] = l < nl && lab[p] <= 0.5f;
+            }
+            /* pass 1: every primitive; keep arg-min phi, sum C, guidance, nearest */
+            for (int k = 0; k < K; k++) {
+                float dk = delta[k], inv = 1.0f / dk;
+                float (*h)[LANES] = (float (*)[LANES])(H + (int64_t)k * F * LANES);
+                float (*w)[LANES] = (float (*)[LANES])(W + (int64_t)k * F * LANES);
+                float *phi = PHI + k * LANES, *c = CK + k * LANES, *dc = DC + k * LANES;
+                const float *nk = nrm + (int64_t)k * F * 3, *bk = bias + (int64_t)k * F;
+                for (int i = 0; i < F; i++) {
+                    float a = nk[3 * i], b = nk[3 * i + 1], e = nk[3 * i + 2], o = bk[i];
+                    #pragma omp simd
+                    for (int l = 0; l < LANES; l++) h[i][l] = a * x[l] + b * y[l] + e * z[l] + o;
+                }
+                #pragma omp simd
+                for (int l = 0; l < LANES; l++) { m[l] = h[0][l]; s[l] = 0.f; }
+                for (int i = 1; i < F; i++) {
+                    #pragma omp simd
+                    for (int l = 0; l < LANES; l++) m[l] = h[i][l] > m[l] ? h[i][l] : m[l];
+                }
+                for (int i = 0; i < F; i++) {
+                    #pragma omp simd
+                    for (int l = 0; l < LANES; l++) {
+                        float u = dk * (h[i][l] - m[l]);  /* <= 0, clamped: no (slow) denormals */
+                        w[i][l] = expf(u < -80.f ? -80.f : u);
+                        s[l] += w[i][l];
+                    }
+                }
+                #pragma omp simd
+                for (int l = 0; l < LANES; l++) {
+                    phi[l] = m[l] + logf(s[l]) * inv;
+                    float u = CLAMP80(sigma * phi[l]);
+                    float eu = expf(u), ck = 1.0f / (1.0f + eu);
+                    c[l] = ck;
+                    dc[l] = -sigma * ck * (eu * ck);  /* dC/dphi; 1 - C = e^u C, no cancellation */
+                    s[l] = 1.0f / s[l];
+                }
+                for (int i = 0; i < F; i++) {
+                    #pragma omp simd
+                    for (int l = 0; l < LANES; l++) w[i][l] *= s[l];  /* softmax_i(delta h) */
+                }
+                int pos = k < kpos;
+                float *bb = pos ? bp : bn, *ss = pos ? sp : sn;
+                int32_t *aa = pos ? ap : an;
+                const float *gm = pos ? gp : gn;  /* 1 where a point guides this set */
+                #pragma omp simd
+                for (int l = 0; l < LANES; l++) {
+                    int better = phi[l] < bb[l];
+                    bb[l] = better ? phi[l] : bb[l]; aa[l] = better ? k : aa[l]; ss[l] += c[l];
+                }
+                /* guidance: the G smallest phi_k over guide points; rarely anything to insert. */
+                float *kv = tv + (int64_t)k * G; int32_t *kix = ti + (int64_t)k * G;
+                float worst = kv[0], lo = FLT_MAX, cx = ctr[3 * k], cy = ctr[3 * k + 1], cz = ctr[3 * k + 2];
+                int any = 0;
+                #pragma omp simd reduction(|:any) reduction(min:lo)
+                for (int l = 0; l < LANES; l++) {
+                    any |= gm[l] > 0.5f && phi[l] < worst;
+                    float dx = x[l] - cx, dy = y[l] - cy, dz = z[l] - cz;
+                    d2[l] = gm[l] > 0.5f ? dx * dx + dy * dy + dz * dz : FLT_MAX;
+                    lo = d2[l] < lo ? d2[l] : lo;
+                }
+                if (any)
+                    for (int l = 0; l < nl; l++)
+                        if (gm[l] > 0.5f && phi[l] < kv[0]) top_insert(kv, kix, G, phi[l], base + l);
+                if (lo < lv[k])
+                    for (int l = 0; l < nl; l++)
+                        if (d2[l] < lv[k]) { lv[k] = d2[l]; li[k] = base + l; }
+            }
+            /* pass 2, sample loss: O = relu(O+ - O-) (O = O+ without negatives), O+- = C of the
+               arg-min phi; SSE = sum (O - y)^2 over free / surface points and its exact gradient,
+               which reaches only the winners: dSSE/dphi+ = 2 (O - y) dC+/dphi, and the opposite
+               sign for phi- (both zero where relu clips). */
+            for (int l = 0; l < nl; l++) {
+                int kp = ap[l], kn = an[l];
+                float o = CK[kp * LANES + l], on = 1.f;
+                if (K > kpos) { o -= CK[kn * LANES + l]; on = o > 0.f; o = on ? o : 0.f; }
+                float r = o - lab[base + l];
+                int fr = isfree[base + l] > 0.5f;
+                val[fr ? 0 : 1] += (double)r * r;
+                if (on == 0.f) continue;
+                double *g = gs + (fr ? 0 : R);
+                for (int set = 0; set < (K > kpos ? 2 : 1); set++) {
+                    int k = set ? kn : kp;
+                    float gphi = 2.0f * r * (set ? -1.f : 1.f) * DC[k * LANES + l];
+                    if (gphi != 0.f)
+                        add_grad(g, K, F, k, gphi, W + (int64_t)k * F * LANES + l,
+                                 H + (int64_t)k * F * LANES + l, PHI[k * LANES + l], delta[k],
+                                 x[l], y[l], z[l]);
+                }
+            }
+            /* pass 3, overlap: sum_x relu(S(x) - tau)^2 per set (the caller divides by N) and its
+               exact gradient, dL/dphi_k = 2 (S - tau) dC_k/dphi_k, for every k of the set. */
+            double *g = gs + 2 * R;
+            for (int set = 0; set < 2; set++) {
+                const float *S = set ? sn : sp;
+                float on[LANES];
+                int any = 0;
+                for (int l = 0; l < LANES; l++) {
+                    on[l] = (l < nl && S[l] > tau) ? 2.0f * (S[l] - tau) : 0.0f;
+                    any |= on[l] != 0.f;
+                }
+                if (!any) continue;
+                for (int l = 0; l < nl; l++)
+                    if (S[l] > tau) val[2 + set] += (double)(S[l] - tau) * (S[l] - tau);
+                for (int k = set ? kpos : 0; k < (set ? K : kpos); k++) {
+                    const float *dc = DC + k * LANES, *phi = PHI + k * LANES;
+                    float gl[LANES];
+                    int act = 0;
+                    #pragma omp simd reduction(|:act)
+                    for (int l = 0; l < LANES; l++) { gl[l] = on[l] * dc[l]; act |= gl[l] != 0.f; }
+                    if (!act) continue;
+                    float gdk = 0.f;
+                    for (int i = 0; i < F; i++) {
+                        const float *wi = W + ((int64_t)k * F + i) * LANES;
+                        const float *hi = H + ((int64_t)k * F + i) * LANES;
+                        float sx = 0.f, sy = 0.f, sz = 0.f, sb = 0.f, sd = 0.f;
+                        #pragma omp simd reduction(+:sx, sy, sz, sb, sd)
+                        for (int l = 0; l < LANES; l++) {
+                            float gw = gl[l] * wi[l];
+                            sx += gw * x[l]; sy += gw * y[l]; sz += gw * z[l]; sb += gw;
+                            sd += gw * (hi[l] - phi[l]);
+                        }
+                        double *g3 = g + ((int64_t)k * F + i) * 3;
+                        g3[0] += sx; g3[1] += sy; g3[2] += sz;
+                        g[(int64_t)K * F * 3 + (int64_t)k * F + i] += sb;
+                        gdk += sd;
+                    }
+                    g[(int64_t)K * F * 4 + k] += gdk / delta[k];
+                }
+            }
+            for (int l = 0; l < nl; l++) {
+                arg_pos[base + l] = ap[l]; sum_pos[base + l] = sp[l];
+                arg_neg[base + l] = K > kpos ? an[l] : -1; sum_neg[base + l] = sn[l];
+            }
+        }
+        free(H); free(W); free(PHI); free(CK); free(DC);
+        FTZ_OFF();
+    }
+    return failed ? -2 : 0;
+}
+"""
+
+_LIB: ctypes.CDLL | None | bool = False  # False: not tried yet
+
+
+def _build(out: Path) -> None:
+    cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        raise OSError("no C compiler")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        src, obj, so = Path(tmp) / "scan.c", Path(tmp) / "scan.o", Path(tmp) / "scan.so"
+        src.write_text(SOURCE)
+        # -ffast-math only when compiling (vectorised expf/logf from glibc's libmvec; the source uses
+        # FLT_MAX, never inf, and clamps exp's argument, so finite-math is safe); linking without it
+        # keeps crtfastmath (which would flush denormals process-wide) out of the library.
+        subprocess.run([cc, "-O3", "-march=native", "-ffast-math", "-fopenmp",
+                        "-fPIC", "-c", str(src), "-o", str(obj)],
+                       check=True, capture_output=True, timeout=120)
+        subprocess.run([cc, "-shared", "-fopenmp", str(obj), "-o", str(so), "-lm"],
+                       check=True, capture_output=True, timeout=120)
+        os.replace(so, out)  # atomic: concurrent builders never see a half-written library
+
+
+def load() -> ctypes.CDLL | None:
+    """The compiled kernel, building it on first use; None where that is impossible
+    (no compiler, a failed build, or ``CSGLAB_NO_CKERNEL=1``)."""
+    global _LIB
+    if _LIB is not False:
+        return _LIB  # type: ignore[return-value]
+    _LIB = None
+    if os.environ.get("CSGLAB_NO_CKERNEL") == "1":
+        return None
+    from csglab.data import cache_dir
+
+    tag = hashlib.sha1((SOURCE + os.uname().machine + os.uname().nodename).encode()).hexdigest()[:12]
+    path = cache_dir() / "kernels" / f"csg_scan_{tag}.so"
+    try:
+        if not path.exists():
+            _build(path)
+        lib = ctypes.CDLL(str(path))
+        lib.csg_scan.restype = ctypes.c_int
+        _LIB = lib
+    except (OSError, subprocess.SubprocessError):
+        _LIB = None
+    return _LIB  # type: ignore[return-value]
+
+
+def _ptr(t: torch.Tensor) -> ctypes.c_void_p:
+    return ctypes.c_void_p(t.data_ptr())
+
+
+def scan(points: torch.Tensor, labels: torch.Tensor, free: torch.Tensor, normals: torch.Tensor,
+         bias: torch.Tensor, delta: torch.Tensor, center: torch.Tensor, k_pos: int, sigma: float, g: int,
+         tau: float) -> dict[str, torch.Tensor]:
+    """Run the kernel on CPU tensors of one primitive set: points (N, 3), labels (N,), free (N,) bool,
+    normals (K, f, 3), bias (K, f), delta (K,), center (K, 3). Returns a dict of arg_pos, sum_pos,
+    arg_neg, sum_neg (N,), top_val / top_idx (T, K, G), loc_val / loc_idx (T, K) per thread, and,
+    summed over the threads, ``values`` (4,) = (Σ_free (O − y)², Σ_surface (O − y)², Σ relu(S+ − τ)²,
+    Σ relu(S− − τ)²) and ``grads`` (3, R): the gradients of the first two and of the overlap sum with
+    respect to [normals (K·f·3) | bias (K·f) | delta (K)]."""
+    lib = load()
+    assert lib is not None
+    n, (k, f) = points.shape[0], bias.shape
+    threads = max(1, torch.get_num_threads())
+    c = [t.detach().to(torch.float32).contiguous()
+         for t in (points, labels, free, normals, bias, delta, center)]
+    i32, f64 = dict(dtype=torch.int32), dict(dtype=torch.float64)
+    r = k * f * 4 + k
+    out = dict(arg_pos=torch.empty(n, **i32), sum_pos=torch.empty(n), arg_neg=torch.empty(n, **i32),
+               sum_neg=torch.empty(n), top_val=torch.empty(threads, k, g),
+               top_idx=torch.empty(threads, k, g, **i32),
+               loc_val=torch.empty(threads, k), loc_idx=torch.empty(threads, k, **i32),
+               values=torch.empty(threads, 4, **f64), grads=torch.empty(threads, 3, r, **f64))
+    rc = lib.csg_scan(ctypes.c_int(n), *(_ptr(t) for t in c[:3]), ctypes.c_int(k), ctypes.c_int(f),
+                      ctypes.c_int(k_pos), *(_ptr(t) for t in c[3:]), ctypes.c_float(sigma), ctypes.c_int(g),
+                      ctypes.c_float(tau), ctypes.c_int(threads), *(_ptr(t) for t in out.values()))
+    if rc == -1:
+        raise ValueError(f"the C scan kernel supports at most 64 faces, got {f}")
+    if rc != 0:
+        raise MemoryError("the C scan kernel could not allocate its work buffers")
+    out["values"], out["grads"] = out["values"].sum(0), out["grads"].sum(0)
+    return out

@@ -1,0 +1,194 @@
+"""Polishing and descent (paper Sec. Polishing and Descent; supp. "Primitives by Descent Alone").
+
+`polish` optimises the flat raw parameter vector of `Primitives.from_flat` (so every constraint —
+unit normals, offsets < 0, δ ∈ [50, 300] — holds by construction) with AdamW at lr 0.01: linear
+warm-up over the first 25% of the steps, halved at 50% and again at 75% (`lr_at`). Each step uses a
+fresh random 10% of the samples: the samples are shuffled once per *epoch* of ⌈1/fraction⌉ steps and
+each step takes the next 10% slice, so every step is a uniform random subset without replacement
+(consecutive steps of one epoch are disjoint) and a full `randperm` of ~1M samples is paid only once
+every 10 steps. Deterministic per ``seed``.
+
+Batched: primitives with batch shape (B,) are B independent sets (an ensemble on one frame, or B
+frames with a list of B `Samples`); their losses are summed, so each set follows exactly the path
+it would follow alone (same seed).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from csglab.losses import TERMS, LossWeights, loss_terms
+from csglab.primitives import Primitives
+
+
+@dataclass
+class FitResult:
+    """The fitted primitives and the descent's history.
+
+    ``history[name]`` is a (steps,) array — (steps, B) for a batch — of each loss term, ``"total"``
+    and ``"lr"``; ``metrics`` lists ``{"step": s, **metrics_fn(primitives)}`` every
+    ``metrics_every`` steps (and after the last); ``seconds`` is the wall time."""
+
+    primitives: Primitives
+    history: dict[str, np.ndarray]
+    metrics: list[dict] = field(default_factory=list)
+    seconds: float = 0.0
+
+
+def lr_at(step: int, steps: int, lr: float = 0.01) -> float:
+    """The paper's schedule at 0-based ``step`` of ``steps``: lr·(step + 1)/w during the warm-up
+    (w = ⌈0.25·steps⌉ steps), then lr, lr/2 from 50% and lr/4 from 75% of the steps."""
+    warm = max(1, math.ceil(0.25 * steps))
+    if step < warm:
+        return lr * (step + 1) / warm
+    return lr * (0.25 if step >= 0.75 * steps else 0.5 if step >= 0.5 * steps else 1.0)
+
+
+def check_frame(samples, frame) -> None:
+    """Raise ValueError unless ``samples`` were made from ``frame`` (same camera and image size)."""
+    if samples.camera != frame.camera or tuple(samples.frame_shape) != (frame.height, frame.width):
+        raise ValueError(
+            f"samples were made from another frame: their camera {samples.camera} and size "
+            f"{tuple(samples.frame_shape)} differ from the frame's {frame.camera} and "
+            f"{(frame.height, frame.width)}")
+
+
+def random_start(k_total: int, k_neg: int = 0, faces: int = 6, seed: int = 0,
+                 batch: tuple[int, ...] = (), samples=None, size: tuple[float, float] = (0.05, 0.2),
+                 mode: str | None = None) -> Primitives:
+    """A random start for a normalised frame (`Primitives.random`: random orientations, half-sizes
+    uniform in ``size``, δ = 175). With ``samples``, positive centres are random occupied samples and
+    negative centres random free ones (so every centre starts where localisation wants it);
+    without, centres are uniform in [−0.4, 0.4]³. Deterministic per ``seed``."""
+    p = Primitives.random(k_total, k_neg, faces, seed=seed, mode=mode, batch=batch, size=size)
+    if samples is None:
+        return p
+    gen = torch.Generator().manual_seed(int(seed) + 1)
+    labels = samples.labels.cpu()
+    pts = samples.points.cpu().float()
+    centers = []
+    for count, mask in ((p.k_pos, labels > 0.5), (k_neg, labels <= 0.5)):
+        pool = pts[mask] if bool(mask.any()) else pts
+        idx = torch.randint(len(pool), (*batch, count), generator=gen)
+        centers.append(pool[idx])
+    return p._replace(center=torch.cat(centers, -2).contiguous())
+
+
+def _as_list(samples, batch: tuple[int, ...]) -> list | None:
+    if isinstance(samples, (list, tuple)):
+        if len(batch) != 1 or len(samples) != batch[0]:
+            raise ValueError(f"{len(samples)} Samples need primitives with batch shape ({len(samples)},), "
+                             f"got {batch}")
+        return list(samples)
+    return None
+
+
+class _Sampler:
+    """Epoch-shuffled random subsets of one sample set (see the module docstring)."""
+
+    def __init__(self, samples, fraction: float, seed: int, device: torch.device):
+        if not 0.0 < fraction <= 1.0:
+            raise ValueError(f"fraction must be in (0, 1], got {fraction}")
+        self.points = samples.points.to(device=device, dtype=torch.float32)
+        self.labels = samples.labels.to(device=device, dtype=torch.float32)
+        self.kind = samples.kind.to(device)
+        self.n = len(self.points)
+        if self.n == 0:
+            raise ValueError("samples are empty")
+        self.k = max(1, round(fraction * self.n))
+        self.per_epoch = max(1, self.n // self.k)
+        self.gen = torch.Generator().manual_seed(int(seed))
+        self.step = 0
+        self.perm = None
+
+    def next(self) -> tuple[Tensor, Tensor, Tensor]:
+        j = self.step % self.per_epoch
+        if j == 0:
+            self.perm = torch.randperm(self.n, generator=self.gen).to(self.points.device)
+        self.step += 1
+        idx = self.perm[j * self.k:(j + 1) * self.k]
+        return self.points[idx], self.labels[idx], self.kind[idx]
+
+
+def polish(primitives: Primitives, samples, steps: int = 200, lr: float = 0.01, seed: int = 0,
+           weights: LossWeights | None = None, fraction: float = 0.1, progress: bool | None = None,
+           metrics_every: int | None = None, metrics_fn: Callable[[Primitives], dict] | None = None,
+           frame=None, weight_decay: float = 0.01, backend: str = "auto") -> FitResult:
+    """Polish ``primitives`` on ``samples`` (a `csglab.sampling.Samples`, or a list of B of them for
+    primitives with batch shape (B,)) by ``steps`` AdamW steps with the paper's schedule.
+
+    ``progress``: a tqdm bar (default: when steps ≥ 100). ``metrics_fn(prims) -> dict`` is called
+    every ``metrics_every`` steps. ``frame``: check the samples came from it (`check_frame`).
+    Raises ValueError for steps ≤ 0 and when a loss term (or the parameters) stop being finite,
+    naming the step and the term. Runs on the primitives' device."""
+    if not isinstance(steps, int) or steps <= 0:
+        raise ValueError(f"steps must be a positive integer, got {steps!r}")
+    if metrics_every is not None and (not isinstance(metrics_every, int) or metrics_every <= 0):
+        raise ValueError(f"metrics_every must be a positive integer, got {metrics_every!r}")
+    if metrics_every is not None and metrics_fn is None:
+        raise ValueError("metrics_every needs a metrics_fn")
+    w = weights or LossWeights()
+    batch = primitives.batch_shape
+    if len(batch) > 1:
+        raise ValueError(f"polish handles one batch dimension, got batch shape {batch}")
+    many = _as_list(samples, batch)
+    if frame is not None:
+        for s in many or [samples]:
+            check_frame(s, frame)
+    dev = primitives.device
+    samplers = [_Sampler(s, fraction, seed, dev) for s in (many or [samples])]
+    shape = (primitives.k_total, primitives.k_neg, primitives.faces, primitives.mode)
+    raw = primitives.to_flat().detach().clone().requires_grad_(True)
+    opt = torch.optim.AdamW([raw], lr=lr, weight_decay=weight_decay)
+    names = (*TERMS, "total")
+    hist: dict[str, list] = {t: [] for t in (*names, "lr")}
+    metrics: list[dict] = []
+    show = steps >= 100 if progress is None else bool(progress)
+    from tqdm.auto import tqdm
+
+    t0 = time.perf_counter()
+    bar = tqdm(total=steps, desc="polish", disable=not show, leave=False)
+    try:
+        for step in range(steps):
+            rate = lr_at(step, steps, lr)
+            for group in opt.param_groups:
+                group["lr"] = rate
+            prims = Primitives.from_flat(raw, *shape)
+            drawn = [s.next() for s in samplers]
+            if many is None:
+                terms = loss_terms(prims, *drawn[0], weights=w, backend=backend)
+            else:
+                parts = [loss_terms(p, *d, weights=w, backend=backend) for p, d in zip(prims.unbind(), drawn,
+                                                                                         strict=True)]
+                terms = {t: torch.stack([q[t] for q in parts]) for t in names}
+            values = torch.stack([terms[t].detach() for t in names]).cpu()
+            bad = ~torch.isfinite(values)
+            if bool(bad.any()):
+                name = names[int(bad.reshape(len(names), -1).any(1).nonzero()[0, 0])]
+                raise ValueError(f"polish: loss term {name!r} became NaN/inf at step {step}")
+            opt.zero_grad(set_to_none=True)
+            terms["total"].sum().backward()
+            opt.step()
+            if not bool(torch.isfinite(raw).all()):
+                raise ValueError(f"polish: the parameters became NaN/inf at step {step} (a non-finite "
+                                 "gradient; the loss terms were finite)")
+            for t, v in zip(names, values.numpy(), strict=True):
+                hist[t].append(v)
+            hist["lr"].append(rate)
+            last = step == steps - 1
+            if metrics_every is not None and ((step + 1) % metrics_every == 0 or last):
+                metrics.append({"step": step + 1, **metrics_fn(Primitives.from_flat(raw.detach(), *shape))})
+            if show and (step % 10 == 0 or last):
+                bar.set_postfix(loss=f"{float(values[-1].sum()):.4f}", refresh=False)
+            bar.update(1)
+    finally:
+        bar.close()
+    final = Primitives.from_flat(raw.detach(), *shape)
+    return FitResult(final, {t: np.asarray(v) for t, v in hist.items()}, metrics, time.perf_counter() - t0)

@@ -1,0 +1,315 @@
+"""The paper's losses (paper Sec. Losses; after CvxNet and Vavilala et al. 2023).
+
+With O(x) = relu(O+(x) − O−(x)), O± = max_k C_k over the positive / negative set, labels y ∈ {0, 1}:
+
+    sample        mean_{x ∈ bbx}     (O(x) − y)²                 (free-space samples)          w 1
+    surface       mean_{x ∈ surface} (O(x) − y)²                 (inside + outside samples)    w 0.1
+    overlap       mean_x relu(Σ_k C_k(x) − τ)²                   (τ = 1: a partition)          w 0.1
+    unique        mean_{k, i} d_{k,i}²                           (offsets: unique parametrisation) w 0.001
+    guidance      mean_k mean_{x ∈ top-G_k} relu(Φ_k(x))²        (G = 20 nearest guide samples) w 0.01
+    localisation  mean_k min_{x guide} ‖c_k − x‖²                (each centre near a guide sample) w 1
+    manhattan     mean_{k, i} (1 − max_j n_{k,i,j}²)             (faces axis-aligned; off)     w 0
+
+The auxiliary terms (overlap … manhattan) are computed for the positive set and for the negative
+set separately and added (paper: "re-using … the auxiliary losses for both O+ and O−"). A set's
+*guide* samples are the ones it must cover: the occupied samples (y = 1) for the positives, the free
+ones (y = 0) for the negatives (a negative exists to carve free space; this reading is the kit's).
+top-G_k are the G guide samples with the smallest Φ_k (CvxNet's guidance loss).
+
+**How it is computed (exactly, not approximately).** Every term's gradient reaches few
+(point, primitive) pairs: a max passes gradient only to its arg-max, relu(Σ C − τ) is zero where
+the sum is below τ, a top-G or a min only to the selected samples. So `loss_terms` first *scans*
+all pairs without autograd (a fused C kernel on CPU, `csglab._cscan`, or a chunked torch scan on
+CUDA / without a compiler) keeping only the arg-min Φ per point and set, Σ C per point and set,
+the top-G guide samples and the nearest guide sample per primitive, then recomputes with autograd
+just those pairs: the winners (N·f), the points with Σ C > τ (all primitives of that set), K·G
+guidance pairs and K centres. Values and gradients equal the dense autograd formulas above up to
+float rounding (tests/test_losses.py checks it against bench/reference_polish.py).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from csglab import _cscan
+from csglab.primitives import SIGMA, Primitives, check_points
+
+TERMS = ("sample", "surface", "overlap", "unique", "guidance", "localisation", "manhattan")
+"""Names of the loss terms, in the order `loss_terms` returns them (then ``"total"``)."""
+KIND_FREE = 2  # csglab.sampling.KIND_FREE (kinds 0 and 1 are surface samples)
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    """Weights of the loss terms (CvxNet's code, paper Sec. Losses) and their few constants.
+
+    ``manhattan`` is off by default (the paper: helps NYUv2, hurts in-the-wild images).
+    ``tau`` is the overlap threshold τ, ``guidance_k`` the G of the guidance loss, ``sigma`` the
+    indicator slope σ of C = sigmoid(−σΦ)."""
+
+    sample: float = 1.0
+    surface: float = 0.1
+    overlap: float = 0.1
+    unique: float = 0.001
+    guidance: float = 0.01
+    localisation: float = 1.0
+    manhattan: float = 0.0
+    tau: float = 1.0
+    guidance_k: int = 20
+    sigma: float = SIGMA
+
+    def __post_init__(self) -> None:
+        for name in (*TERMS, "tau", "sigma"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and v == v and abs(v) != float("inf")) or v < 0:
+                raise ValueError(f"LossWeights.{name} must be a finite number ≥ 0, got {v!r}")
+        if not isinstance(self.guidance_k, int) or self.guidance_k < 1:
+            raise ValueError(f"LossWeights.guidance_k must be a positive integer, got {self.guidance_k!r}")
+
+    def total(self, terms: dict[str, Tensor]) -> Tensor:
+        """Σ_t w_t · term_t."""
+        return sum(getattr(self, t) * terms[t] for t in TERMS)
+
+
+@dataclass(frozen=True)
+class Scan:
+    """What the no-grad scan keeps for one primitive set and N points (indices into the points).
+
+    ``arg_pos`` / ``arg_neg`` (N,): the positive / negative with the smallest Φ (−1 if none);
+    ``sum_pos`` / ``sum_neg`` (N,): Σ_k C_k over that set; ``top`` (K, G): the G guide samples with
+    the smallest Φ_k (−1 where fewer exist); ``nearest`` (K,): the guide sample nearest to c_k.
+    ``fused``: the C kernel also returns the sample, surface and overlap terms with their exact
+    gradients with respect to (normals, bias, delta) (see `_set_terms`); the torch scan leaves it None
+    and those terms are recomputed with autograd at the winners and where S > τ."""
+
+    arg_pos: Tensor
+    sum_pos: Tensor
+    arg_neg: Tensor
+    sum_neg: Tensor
+    top: Tensor
+    nearest: Tensor
+    fused: dict | None = None
+
+
+class _Precomputed(torch.autograd.Function):
+    """A value whose gradient with respect to (normals, bias, delta) was computed by the C kernel."""
+
+    @staticmethod
+    def forward(ctx, value, g_normals, g_bias, g_delta, normals, bias, delta):  # noqa: D102
+        ctx.save_for_backward(g_normals, g_bias, g_delta)
+        return value.clone()
+
+    @staticmethod
+    def backward(ctx, grad):  # noqa: D102
+        g_normals, g_bias, g_delta = ctx.saved_tensors
+        return None, None, None, None, grad * g_normals, grad * g_bias, grad * g_delta
+
+
+def _bias(normals: Tensor, offsets: Tensor, center: Tensor) -> Tensor:
+    """b_i = d_i − n_i·c, so h_i(x) = n_i·x + b_i."""
+    return offsets - (normals * center[..., None, :]).sum(-1)
+
+
+EXP_FLOOR = -80.0
+"""exp's arguments are clamped at −80 (e^−80 ≈ 2e−35, still a normal float): an underflow to a
+denormal costs ~100× on x86 CPUs, and what the clamp changes is far below float rounding."""
+
+
+def _lse(h: Tensor, delta: Tensor) -> Tensor:
+    """Φ = LSE(δ·h)/δ over the last axis = m + log Σ_i exp(δ(h_i − m))/δ, m = max_i h_i."""
+    m = h.amax(-1, keepdim=True)
+    u = (delta[..., None] * (h - m)).clamp(min=EXP_FLOOR)
+    return m[..., 0] + torch.log(torch.exp(u).sum(-1)) / delta
+
+
+def _indicator(phi: Tensor, sigma: float) -> Tensor:
+    """C = sigmoid(−σΦ), its argument clamped to ±80 (see EXP_FLOOR)."""
+    return torch.sigmoid((-sigma * phi).clamp(EXP_FLOOR, -EXP_FLOOR))
+
+
+def _phi(normals: Tensor, bias: Tensor, delta: Tensor, x: Tensor) -> Tensor:
+    """Φ for matched rows: normals (…, f, 3), bias (…, f), delta (…), x (…, 3)."""
+    return _lse((normals @ x[..., :, None])[..., 0] + bias, delta)
+
+
+def _guide_masks(labels: Tensor) -> tuple[Tensor, Tensor]:
+    occupied = labels > 0.5
+    return occupied, ~occupied
+
+
+def _scan_torch(points: Tensor, labels: Tensor, free: Tensor, normals: Tensor, bias: Tensor, delta: Tensor,
+                center: Tensor, k_pos: int, sigma: float, g: int, tau: float, chunk: int = 8192) -> Scan:
+    """The scan by dense torch ops over chunks of points (any device)."""
+    n, k = points.shape[0], bias.shape[0]
+    dev = points.device
+    arg_pos, arg_neg = torch.full((n,), -1, device=dev), torch.full((n,), -1, device=dev)
+    sum_pos, sum_neg = torch.zeros(n, device=dev), torch.zeros(n, device=dev)
+    inf = torch.tensor(float("inf"), device=dev)
+    best_v = torch.full((g, k), float("inf"), device=dev)
+    best_i = torch.full((g, k), -1, dtype=torch.long, device=dev)
+    gpos, gneg = _guide_masks(labels)
+    is_pos = torch.arange(k, device=dev) < k_pos
+    flat_n = normals.reshape(-1, 3)
+    with torch.no_grad():
+        d2 = torch.cdist(center, points).square()  # (K, N)
+        guide = torch.where(is_pos[:, None], gpos[None, :], gneg[None, :])
+        d2 = torch.where(guide, d2, inf)
+        near_v, nearest = d2.min(1)
+        nearest = torch.where(torch.isfinite(near_v), nearest, -1)
+        for s in range(0, n, chunk):
+            x = points[s:s + chunk]
+            h = (x @ flat_n.T).reshape(len(x), k, -1) + bias
+            phi = _lse(h, delta)  # (n_c, K)
+            c = _indicator(phi, sigma)
+            if k_pos:
+                arg_pos[s:s + chunk] = phi[:, :k_pos].argmin(1)
+                sum_pos[s:s + chunk] = c[:, :k_pos].sum(1)
+            if k > k_pos:
+                arg_neg[s:s + chunk] = phi[:, k_pos:].argmin(1) + k_pos
+                sum_neg[s:s + chunk] = c[:, k_pos:].sum(1)
+            gl = torch.where(is_pos[None, :], gpos[s:s + chunk, None], gneg[s:s + chunk, None])
+            cand_v = torch.cat((best_v, torch.where(gl, phi, inf)))
+            cand_i = torch.cat((best_i, torch.arange(s, s + len(x), device=dev)[:, None].expand(-1, k)))
+            top_v, j = cand_v.topk(min(g, len(cand_v)), dim=0, largest=False)
+            best_v, best_i = top_v, cand_i.gather(0, j)
+    top = torch.where(torch.isfinite(best_v), best_i, -1).T.contiguous()
+    return Scan(arg_pos, sum_pos, arg_neg, sum_neg, top, nearest)
+
+
+def _scan_c(points: Tensor, labels: Tensor, free: Tensor, normals: Tensor, bias: Tensor, delta: Tensor,
+            center: Tensor, k_pos: int, sigma: float, g: int, tau: float) -> Scan:
+    """The scan by the fused C kernel (CPU), merging its per-thread top-G and nearest lists."""
+    o = _cscan.scan(points, labels, free, normals, bias, delta, center, k_pos, sigma, g, tau)
+    k, f = bias.shape
+    tv = o["top_val"].permute(1, 0, 2).reshape(k, -1)
+    ti = o["top_idx"].permute(1, 0, 2).reshape(k, -1).long()
+    v, j = tv.topk(g, dim=1, largest=False)
+    top = torch.where(v < 3e38, ti.gather(1, j), -1)
+    lv_min, lj = o["loc_val"].min(0)
+    nearest = torch.where(lv_min < 3e38, o["loc_idx"].long().gather(0, lj[None])[0], -1)
+    dt = normals.dtype
+    grads = [(g_[:k * f * 3].reshape(k, f, 3).to(dt), g_[k * f * 3:k * f * 4].reshape(k, f).to(dt),
+              g_[k * f * 4:].to(dt)) for g_ in o["grads"]]
+    return Scan(o["arg_pos"].long(), o["sum_pos"], o["arg_neg"].long(), o["sum_neg"], top, nearest,
+                {"values": o["values"].to(dt), "grads": grads})
+
+
+def scan(prims: Primitives, points: Tensor, labels: Tensor, free: Tensor, weights: LossWeights | None = None,
+         backend: str = "auto") -> Scan:
+    """The no-grad scan of one (unbatched) primitive set over ``points`` (N, 3) with ``labels`` (N,)
+    and ``free`` (N,) bool (free-space samples).
+
+    ``backend``: ``"c"`` (the fused CPU kernel), ``"torch"`` (chunked dense torch) or ``"auto"``
+    (C on CPU where it builds, torch otherwise)."""
+    w = weights or LossWeights()
+    if prims.batch_shape:
+        raise ValueError("scan() takes one primitive set; loss_terms() handles batches")
+    with torch.no_grad():
+        p = prims.detach()
+        args = (points, labels, free, p.normals, _bias(p.normals, p.offsets, p.center), p.sharpness, p.center,
+                p.k_pos, float(w.sigma), w.guidance_k, float(w.tau))
+        use_c = backend == "c" or (backend == "auto" and points.device.type == "cpu"
+                                   and _cscan.load() is not None)
+        if backend not in ("auto", "c", "torch"):
+            raise ValueError(f"backend must be 'auto', 'c' or 'torch', got {backend!r}")
+        if use_c and points.device.type != "cpu":
+            raise ValueError("the C scan runs on CPU tensors only")
+        if use_c and _cscan.load() is None:
+            raise ValueError("the C scan kernel could not be built here (no C compiler with OpenMP?)")
+        return _scan_c(*args) if use_c else _scan_torch(*args)
+
+
+def _masked_mean(v: Tensor, mask: Tensor) -> Tensor:
+    """mean of v over mask (0 where the mask is empty)."""
+    return (v * mask).sum() / mask.sum().clamp(min=1)
+
+
+def _set_terms(normals: Tensor, offsets: Tensor, center: Tensor, delta: Tensor, k_pos: int,
+               x: Tensor, y: Tensor, free: Tensor, sc: Scan, w: LossWeights) -> dict[str, Tensor]:
+    """All terms for one primitive set (differentiable in its parameters), from its scan."""
+    k = center.shape[0]
+    bias = _bias(normals, offsets, center)
+    n = x.shape[0]
+
+    parts = {t: [] for t in TERMS[2:]}
+    if sc.fused is not None:  # the C kernel's values and exact gradients (csglab._cscan)
+        (v_free, v_surf, v_opos, v_oneg), grads = sc.fused["values"], sc.fused["grads"]
+        n_free = free.sum().clamp(min=1)
+        n_surf = (~free).sum().clamp(min=1)
+        terms = {}
+        for name, value, grad, count in (("sample", v_free, grads[0], n_free),
+                                         ("surface", v_surf, grads[1], n_surf),
+                                         ("overlap", v_opos + v_oneg, grads[2], n)):
+            terms[name] = _Precomputed.apply(value / count, *(g / count for g in grad), normals, bias, delta)
+        del parts["overlap"]
+    else:
+        def winner_c(arg: Tensor) -> Tensor:
+            return _indicator(_phi(normals[arg], bias[arg], delta[arg], x), w.sigma)
+
+        occ = winner_c(sc.arg_pos)
+        if k > k_pos:
+            occ = torch.relu(occ - winner_c(sc.arg_neg))
+        err = (occ - y).square()
+        terms = {"sample": _masked_mean(err, free), "surface": _masked_mean(err, ~free)}
+
+    for lo, hi, sums in ((0, k_pos, sc.sum_pos), (k_pos, k, sc.sum_neg)):
+        if hi == lo:
+            continue
+        sl = slice(lo, hi)
+        if sc.fused is None:  # torch scan: recompute the points where Σ C > τ with autograd
+            xa = x[(sums > w.tau).nonzero()[:, 0]]
+            h = torch.einsum("nd,kfd->nkf", xa, normals[sl]) + bias[sl]
+            c = _indicator(_lse(h, delta[sl]), w.sigma)
+            parts["overlap"].append(torch.relu(c.sum(1) - w.tau).square().sum() / n)
+        parts["unique"].append(offsets[sl].square().mean())
+        top = sc.top[sl]
+        ok = top >= 0
+        xt = x[top.clamp(min=0)]  # (Ks, G, 3)
+        phi = _phi(normals[sl, None], bias[sl, None], delta[sl, None], xt)
+        g = (torch.relu(phi).square() * ok).sum(1) / ok.sum(1).clamp(min=1)
+        parts["guidance"].append(g.mean())
+        near = sc.nearest[sl]
+        d2 = (center[sl] - x[near.clamp(min=0)]).square().sum(-1) * (near >= 0)
+        parts["localisation"].append(d2.mean())
+        parts["manhattan"].append((1 - normals[sl].square().amax(-1)).mean())
+    terms.update({t: torch.stack(v).sum() for t, v in parts.items()})
+    return terms
+
+
+def loss_terms(prims: Primitives, points: Tensor, labels: Tensor, kind: Tensor,
+               weights: LossWeights | None = None, backend: str = "auto") -> dict[str, Tensor]:
+    """The paper's loss terms (module docstring) and their weighted ``"total"``, differentiable.
+
+    ``prims`` may carry a batch shape (B,): ``points`` (N, 3), ``labels`` and ``kind`` (N,) are then
+    shared by every set, or (B, N, 3) / (B, N) give each set its own samples. ``kind`` 2 marks
+    free-space (bbx) samples, 0 / 1 surface samples (`csglab.sampling`). Each returned tensor has
+    the batch shape; set b's terms depend only on set b's parameters."""
+    w = weights or LossWeights()
+    points = check_points(points, prims.center)
+    labels = labels.to(device=prims.device, dtype=prims.center.dtype)
+    kind = kind.to(prims.device)
+    batch = prims.batch_shape
+    if len(batch) > 1:
+        raise ValueError(f"loss_terms handles one batch dimension, got batch shape {batch}")
+    if points.shape[:-1] != labels.shape or labels.shape != kind.shape:
+        raise ValueError(f"points {tuple(points.shape)}, labels {tuple(labels.shape)} and kind "
+                         f"{tuple(kind.shape)} do not match")
+    per_set = points.dim() == 3
+    if per_set and (not batch or points.shape[0] != batch[0]):
+        raise ValueError(f"per-set points {tuple(points.shape)} need primitives with batch "
+                         f"({points.shape[0]},)")
+    sets = prims.unbind() if batch else [prims]
+    out = []
+    for b, p in enumerate(sets):
+        x, y, kd = (points[b], labels[b], kind[b]) if per_set else (points, labels, kind)
+        free = kd == KIND_FREE
+        sc = scan(p, x, y, free, w, backend)
+        t = _set_terms(p.normals, p.offsets, p.center, p.sharpness, p.k_pos, x, y, free, sc, w)
+        t["total"] = w.total(t)
+        out.append(t)
+    if not batch:
+        return out[0]
+    return {name: torch.stack([t[name] for t in out]) for name in out[0]}
