@@ -1,0 +1,107 @@
+"""csglab.fit: schedule, determinism, batching, errors, descent lowers the loss."""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+import torch
+
+from csglab.fit import check_frame, lr_at, polish, random_start
+from csglab.primitives import Primitives
+
+
+@dataclass
+class _S:  # the parts of Samples that polish reads
+    points: torch.Tensor
+    labels: torch.Tensor
+    kind: torch.Tensor
+
+
+def _ball(n=4000, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    x = torch.rand(n, 3, generator=g) - 0.5
+    return _S(x, (x.norm(dim=1) < 0.3).float(), torch.full((n,), 2))
+
+
+def test_schedule_values():
+    steps, lr = 200, 0.01
+    assert lr_at(0, steps, lr) == pytest.approx(lr / 50)
+    assert lr_at(49, steps, lr) == pytest.approx(lr)  # end of the 25% warm-up
+    assert lr_at(50, steps, lr) == pytest.approx(lr)
+    assert lr_at(99, steps, lr) == pytest.approx(lr)
+    assert lr_at(100, steps, lr) == pytest.approx(lr / 2)  # 50%
+    assert lr_at(150, steps, lr) == pytest.approx(lr / 4)  # 75%
+    assert lr_at(199, steps, lr) == pytest.approx(lr / 4)
+    warm = [lr_at(s, steps, lr) for s in range(50)]
+    assert all(b > a for a, b in zip(warm, warm[1:], strict=False))
+    r = polish(Primitives.random(2, 0, seed=0), _ball(500), steps=8, progress=False)
+    assert np.allclose(r.history["lr"], [lr_at(s, 8) for s in range(8)])
+
+
+def test_polish_lowers_the_loss_and_is_deterministic():
+    s = _ball()
+    start = random_start(4, 1, 6, seed=0, samples=s)
+    a = polish(start, s, steps=40, seed=3, progress=False)
+    b = polish(start, s, steps=40, seed=3, progress=False)
+    c = polish(start, s, steps=40, seed=4, progress=False)
+    assert a.history["total"][-5:].mean() < 0.6 * a.history["total"][:5].mean()
+    assert torch.equal(a.primitives.to_flat(), b.primitives.to_flat())
+    assert not torch.equal(a.primitives.to_flat(), c.primitives.to_flat())
+    assert set(a.history) >= {"sample", "surface", "overlap", "unique", "guidance", "localisation", "total"}
+    assert a.history["total"].shape == (40,)
+
+
+def test_batched_polish_equals_separate_polishes():
+    s = _ball()
+    p, q = random_start(3, 1, 6, seed=1, samples=s), random_start(3, 1, 6, seed=2, samples=s)
+    both = polish(Primitives.stack([p, q]), s, steps=20, seed=5, progress=False)
+    assert both.history["total"].shape == (20, 2)
+    for b, one in enumerate((p, q)):
+        alone = polish(one, s, steps=20, seed=5, progress=False)
+        assert torch.allclose(both.primitives.unbind()[b].to_flat(), alone.primitives.to_flat(), atol=1e-5)
+    s2 = _ball(seed=9)
+    per_frame = polish(Primitives.stack([p, q]), [s, s2], steps=10, seed=5, progress=False)
+    alone = polish(q, s2, steps=10, seed=5, progress=False)
+    assert torch.allclose(per_frame.primitives.unbind()[1].to_flat(), alone.primitives.to_flat(), atol=1e-5)
+
+
+def test_metrics_callback():
+    r = polish(Primitives.random(2, 0, seed=0), _ball(500), steps=10, progress=False, metrics_every=4,
+               metrics_fn=lambda p: {"k": p.k_total})
+    assert [m["step"] for m in r.metrics] == [4, 8, 10] and r.metrics[0]["k"] == 2
+
+
+def test_errors():
+    s = _ball(500)
+    p = Primitives.random(2, 0, seed=0)
+    for steps in (0, -3):
+        with pytest.raises(ValueError, match="steps"):
+            polish(p, s, steps=steps)
+    bad = _S(s.points, s.labels.clone(), s.kind.clone())
+    bad.kind[:10] = 0
+    bad.labels[:10] = math.nan  # NaN labels on surface samples only
+    with pytest.raises(ValueError, match=r"'surface'.*step 0"):
+        polish(p, bad, steps=5, fraction=1.0, progress=False)
+    with pytest.raises(ValueError, match="batch"):
+        polish(p, [s, s], steps=2)
+
+
+def test_check_frame():
+    from csglab.data import Camera
+
+    @dataclass
+    class F:
+        camera: Camera
+        height: int
+        width: int
+
+    @dataclass
+    class S2:
+        camera: Camera
+        frame_shape: tuple
+
+    cam = Camera(100, 100, 16, 12, 32, 24)
+    check_frame(S2(cam, (24, 32)), F(cam, 24, 32))
+    with pytest.raises(ValueError, match="another frame"):
+        check_frame(S2(Camera(90, 100, 16, 12, 32, 24), (24, 32)), F(cam, 24, 32))

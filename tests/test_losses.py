@@ -1,0 +1,95 @@
+"""csglab.losses: hand-computed terms, fast (C and torch scans) vs the dense autograd reference."""
+
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from csglab import _cscan
+from csglab.losses import TERMS, LossWeights, loss_terms
+from csglab.primitives import Primitives
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+from reference_polish import reference_terms  # noqa: E402
+
+BACKENDS = ["torch"] + (["c"] if _cscan.load() is not None else [])
+
+
+def _problem(k_total=8, k_neg=3, faces=6, n=2000, seed=1):
+    p = Primitives.random(k_total, k_neg, faces, seed=seed, size=(0.1, 0.3))
+    g = torch.Generator().manual_seed(seed)
+    x = torch.rand(n, 3, generator=g) - 0.5
+    y = (x.norm(dim=1) < 0.35).float()
+    kind = torch.randint(0, 3, (n,), generator=g)
+    return p, x, y, kind
+
+
+def _grads(p, fn):
+    raw = p.to_flat().requires_grad_(True)
+    t = fn(Primitives.from_flat(raw, p.k_total, p.k_neg, p.faces, p.mode))
+    t["total"].backward()
+    return {k: float(v.detach()) for k, v in t.items()}, raw.grad
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("shape", [(8, 3, 6), (5, 0, 6), (6, 2, 12)])
+def test_fast_matches_reference_values_and_gradients(backend, shape):
+    p, x, y, kind = _problem(*shape)
+    w = LossWeights(manhattan=0.5)
+    fast, g_fast = _grads(p, lambda q: loss_terms(q, x, y, kind, w, backend=backend))
+    ref, g_ref = _grads(p, lambda q: reference_terms(q, x, y, kind, w))
+    for name in (*TERMS, "total"):
+        assert fast[name] == pytest.approx(ref[name], rel=1e-4, abs=1e-7), name
+    assert torch.allclose(g_fast, g_ref, rtol=1e-3, atol=1e-6)
+
+
+def test_hand_computed_terms_on_one_cube():
+    cube = Primitives.cuboid([0, 0, 0], [0.4, 0.4, 0.4], sharpness=299.0)
+    x = torch.tensor([[0.0, 0.0, 0.0], [0.45, 0.0, 0.0], [0.0, 0.3, 0.0]])
+    y = torch.tensor([1.0, 0.0, 0.0])
+    kind = torch.tensor([2, 2, 0])
+    t = loss_terms(cube, x, y, kind)
+    c = cube.indicator(x)[:, 0]
+    assert float(t["sample"]) == pytest.approx(float(((c[:2] - y[:2]) ** 2).mean()), rel=1e-5)
+    assert float(t["surface"]) == pytest.approx(float(c[2] ** 2), rel=1e-5)
+    assert float(t["overlap"]) == 0.0  # one primitive: Σ C ≤ 1 = τ
+    assert float(t["unique"]) == pytest.approx(0.2 ** 2, rel=1e-5)
+    assert float(t["localisation"]) == pytest.approx(0.0, abs=1e-12)  # centre on the occupied sample
+    assert float(t["guidance"]) == pytest.approx(0.0, abs=1e-12)  # the occupied sample is inside
+    assert float(t["manhattan"]) == pytest.approx(0.0, abs=1e-6)  # axis-aligned faces
+    w = LossWeights()
+    assert float(t["total"]) == pytest.approx(float(w.total(t)), rel=1e-6)
+
+
+def test_overlap_of_two_coincident_cubes():
+    two = Primitives.cuboid([[0, 0, 0], [0, 0, 0]], [0.4, 0.4, 0.4], sharpness=299.0)
+    x = torch.tensor([[0.0, 0.0, 0.0], [0.4, 0.4, 0.4]])
+    t = loss_terms(two, x, torch.ones(2), torch.full((2,), 2))
+    c = two.indicator(x)
+    expected = (torch.relu(c.sum(1) - 1) ** 2).mean()
+    assert float(t["overlap"]) == pytest.approx(float(expected), rel=1e-4)
+    assert float(t["overlap"]) > 0.4
+
+
+def test_batched_terms_equal_separate_sets():
+    p, x, y, kind = _problem()
+    q = Primitives.random(8, 3, 6, seed=7, size=(0.1, 0.3))
+    both = loss_terms(Primitives.stack([p, q]), x, y, kind)
+    for b, s in enumerate((p, q)):
+        alone = loss_terms(s, x, y, kind)
+        for name in both:
+            assert float(both[name][b]) == pytest.approx(float(alone[name]), rel=1e-6, abs=1e-9)
+    per_set = loss_terms(Primitives.stack([p, q]), torch.stack([x, x.flip(0)]), torch.stack([y, y.flip(0)]),
+                         torch.stack([kind, kind.flip(0)]))
+    assert float(per_set["total"][1]) == pytest.approx(float(loss_terms(q, x, y, kind)["total"]), rel=1e-5)
+
+
+def test_bad_inputs():
+    p, x, y, kind = _problem()
+    with pytest.raises(ValueError, match="do not match"):
+        loss_terms(p, x, y[:-1], kind)
+    with pytest.raises(ValueError, match="tau"):
+        LossWeights(tau=-1.0)
+    with pytest.raises(ValueError, match="backend"):
+        loss_terms(p, x, y, kind, backend="gpu")
