@@ -84,7 +84,7 @@ def prepare_input(frame: RGBDFrame, normalisation: Normalisation) -> Tensor:
     depth lies in [−1, 1]; invalid pixels get ``INVALID_DEPTH``.
     """
     check_input_size(frame.height, frame.width)
-    rgb = torch.from_numpy(np.ascontiguousarray(frame.rgb)).permute(2, 0, 1).float() / 255.0
+    rgb = torch.from_numpy(frame.rgb.copy()).permute(2, 0, 1).float() / 255.0
     mean = torch.tensor(RGB_MEAN).view(3, 1, 1)
     std = torch.tensor(RGB_STD).view(3, 1, 1)
     rgb = (rgb - mean) / std

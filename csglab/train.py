@@ -73,6 +73,13 @@ __all__ = [
     "pick_device",
     "load_model",
     "predict_start",
+    "compare_starts",
+    "polish_and_score",
+    "add_train_arguments",
+    "run_train",
+    "add_checkpoint_argument",
+    "network_start",
+    "cli_train",
 ]
 
 
@@ -498,6 +505,11 @@ def validate(model: PrimitiveNet, batches: list[tuple[Tensor, ...]], device: tor
 CHECKPOINT_NAME = "checkpoint.pt"
 
 
+def _optimizer(model: PrimitiveNet, config: TrainConfig) -> torch.optim.Optimizer:
+    """AdamW (paper: lr 2e-4), the fused kernel (one pass over all parameters: ~2x faster on CPU)."""
+    return torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay, fused=True)
+
+
 def train(config: TrainConfig, out_dir: str | os.PathLike, *, force: bool = False, resume: bool = False,
           progress: bool = True, device: str | torch.device | None = None,
           scenes: SceneSet | None = None, val: SceneSet | None = None) -> TrainResult:
@@ -522,11 +534,9 @@ def train(config: TrainConfig, out_dir: str | os.PathLike, *, force: bool = Fals
         raise ValueError(f"{path} already exists; pass force=True (CLI: --force) to overwrite it or "
                          "resume=True (CLI: --resume) to continue it")
     dev = pick_device(device)
-    model = PrimitiveNet(config.k_total, config.k_neg, config.faces, config.mode, seed=config.seed)
-    opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     gen = torch.Generator().manual_seed(config.seed + 1)
     history: dict[str, list[dict[str, float]]] = {"train": [], "val": []}
-    step, spent = 0, 0.0
+    step, spent, ckpt = 0, 0.0, None
     if resume and path.exists():
         model, ckpt = load_checkpoint(path, config.k_total, config.k_neg, config.faces)
         old = TrainConfig.from_dict(ckpt["config"])
@@ -534,11 +544,14 @@ def train(config: TrainConfig, out_dir: str | os.PathLike, *, force: bool = Fals
         if diff:
             raise ValueError(f"cannot resume {path}: the config differs in {diff} "
                              f"(checkpoint: {[getattr(old, k) for k in diff]})")
-        opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-        opt.load_state_dict(ckpt["optimizer"])
         gen.set_state(ckpt["generator"])
         step, history, spent = int(ckpt["step"]), ckpt["history"], float(ckpt.get("seconds", 0.0))
+    else:
+        model = PrimitiveNet(config.k_total, config.k_neg, config.faces, config.mode, seed=config.seed)
     model.to(dev).train()
+    opt = _optimizer(model, config)
+    if ckpt is not None:
+        opt.load_state_dict(ckpt["optimizer"])
     if scenes is None:
         scenes = load_scene_set(config.scenes, config.size, "train", config.source, config.pool_surface,
                                 config.pool_free, config.seed, config.epsilon, config.nyu_mat,
@@ -634,3 +647,139 @@ def predict_start(model: PrimitiveNet | str | os.PathLike, frame: RGBDFrame,
         prims = model.predict(prepare_input(view, norm).to(dev))
     model.train(was)
     return prims
+
+
+def compare_starts(model: PrimitiveNet | str | os.PathLike, frames: list[RGBDFrame], steps: int = 200,
+                   every: int = 10, seed: int = 0, n_free: int = 250_000, size: tuple[int, int] | None = None,
+                   progress: bool = False) -> dict[str, Any]:
+    """The paper's Fig. FineTune12 at kit scale: depth AbsRel against polishing steps, from the
+    network's prediction (`predict_start`) and from a random start (`csglab.fit.random_start` with
+    the same seed), on each frame (`csglab.fit.polish` with the paper's schedule for ``steps`` steps;
+    AbsRel every ``every`` steps, by `csglab.metrics.absrel` of a `csglab.render.render`).
+
+    Returns {"steps": [0, every, …, steps], "network": (F, S) AbsRel, "random": (F, S), "names"}.
+    Note: a run of ``steps`` steps is one schedule (warm-up 25%, halvings at 50% and 75%), so the
+    curve at step s < steps is not a run of s steps; `polish_and_score` gives those."""
+    from tqdm.auto import tqdm
+
+    from csglab.fit import polish, random_start
+    from csglab.metrics import absrel
+    from csglab.render import render
+
+    if not isinstance(model, PrimitiveNet):
+        model, cfg = load_model(model)
+        size = cfg.size if size is None else size
+    curves: dict[str, list[list[float]]] = {"network": [], "random": []}
+    for frame in tqdm(frames, desc="frames", disable=not progress):
+        samples = make_samples(frame, n_free=n_free, seed=seed)
+
+        def score(p: Primitives, frame: RGBDFrame = frame, samples: Samples = samples) -> dict[str, float]:
+            return {"absrel": absrel(frame, render(p, frame.camera, normalisation=samples.normalisation))}
+
+        starts = {"network": predict_start(model, frame, size).to(samples.points.device),
+                  "random": random_start(model.k_total, model.k_neg, model.faces, seed=seed, samples=samples,
+                                         mode=model.mode)}
+        for name, p0 in starts.items():
+            fit = polish(p0, samples, steps=steps, seed=seed, metrics_every=every, metrics_fn=score,
+                         progress=False)
+            curves[name].append([score(p0)["absrel"]] + [m["absrel"] for m in fit.metrics])
+    marks = [0] + list(range(every, steps, every)) + [steps]
+    return {"steps": marks, "network": np.asarray(curves["network"]), "random": np.asarray(curves["random"]),
+            "names": [f.name for f in frames]}
+
+
+def polish_and_score(start: Primitives, frame: RGBDFrame, samples: Samples, steps: int, seed: int = 0
+                     ) -> tuple[Primitives, float]:
+    """Polish ``start`` for ``steps`` steps (a complete schedule; 0 = no polishing) and return the
+    primitives and their depth AbsRel on ``frame``."""
+    from csglab.fit import polish
+    from csglab.metrics import absrel
+    from csglab.render import render
+
+    p = start if steps == 0 else polish(start, samples, steps=steps, seed=seed, progress=False).primitives
+    return p, absrel(frame, render(p, frame.camera, normalisation=samples.normalisation))
+
+
+# ------------------------------------------------------------------------------ CLI
+
+
+def _parse_size(text: str) -> tuple[int, int]:
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"--size must look like HxW (e.g. 120x160), got {text!r}") from None
+    return h, w
+
+
+def add_train_arguments(parser: Any) -> None:
+    """The options of ``python -m csglab train`` (an argparse parser or subparser)."""
+    p = parser
+    p.add_argument("--k-total", type=int, required=True, help="primitives in total (K_total)")
+    p.add_argument("--k-neg", type=int, default=0, help="negative primitives among them (K−)")
+    p.add_argument("--faces", type=int, default=6, help="faces per primitive (6: parallelepipeds)")
+    p.add_argument("--scenes", type=int, default=256, help="training scenes")
+    p.add_argument("--size", default="120x160",
+                   help="training image size HxW, height first as in the paper's 240x320 (default 120x160)")
+    p.add_argument("--steps", type=int, default=1000, help="training steps (the paper: 20000)")
+    p.add_argument("--batch", type=int, default=32, help="images per step (the paper: 96)")
+    p.add_argument("--lr", type=float, default=2e-4, help="AdamW learning rate")
+    p.add_argument("--minutes", type=float, default=None, help="stop (and checkpoint) after this wall time")
+    p.add_argument("--val-scenes", type=int, default=16, help="held-out validation scenes")
+    p.add_argument("--val-every", type=int, default=50, help="validate every N steps")
+    p.add_argument("--checkpoint-every", type=int, default=200, help="checkpoint every N steps")
+    p.add_argument("--nyu-mat", default=None, help="train on NYUv2's nyu_depth_v2_labeled.mat instead")
+    p.add_argument("--nyu-splits", default=None, help="NYUv2 splits.mat (train / test split)")
+    p.add_argument("--no-augment", action="store_true", help="no random flip / scale / crop")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when present)")
+    p.add_argument("--out", required=True, help="output folder (checkpoint.pt, train.json)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing checkpoint")
+    p.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run_train(args: Any) -> dict[str, Any]:
+    """``python -m csglab train``: train, write ``out/checkpoint.pt`` and ``out/train.json`` (a summary:
+    steps, minutes, images/s, last training loss, validation history); returns the summary."""
+    cfg = TrainConfig(k_total=args.k_total, k_neg=args.k_neg, faces=args.faces, scenes=args.scenes,
+                      size=_parse_size(args.size), steps=args.steps, batch=args.batch, lr=args.lr,
+                      seed=args.seed, source="nyu" if args.nyu_mat else "rooms", nyu_mat=args.nyu_mat,
+                      nyu_splits=args.nyu_splits, augment=not args.no_augment, val_scenes=args.val_scenes,
+                      val_every=args.val_every, checkpoint_every=args.checkpoint_every, minutes=args.minutes)
+    r = train(cfg, args.out, force=args.force, resume=args.resume, progress=not args.quiet,
+              device=args.device)
+    summary = {"checkpoint": str(r.checkpoint), "steps": r.steps_done, "minutes": r.seconds / 60,
+               "images_per_second": r.images_per_second,
+               "train_loss": r.history["train"][-1]["loss"] if r.history["train"] else None,
+               "val": [{"step": v["step"], "loss": v["loss"]} for v in r.history["val"]],
+               "config": cfg.to_dict()}
+    Path(args.out, "train.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def add_checkpoint_argument(parser: Any) -> None:
+    """``fit --checkpoint PATH``: start from the network's prediction instead of a random start."""
+    parser.add_argument("--checkpoint", default=None,
+                        help="a `csglab train` checkpoint: polish the network's prediction")
+
+
+def network_start(checkpoint: str | os.PathLike, frame: RGBDFrame, k_total: int | None = None,
+                  k_neg: int | None = None, faces: int | None = None) -> tuple[Primitives, dict[str, Any]]:
+    """For ``fit --checkpoint``: the network's primitives for ``frame`` (checked against the asked
+    (k_total, k_neg, faces) where given) and the metrics of this unpolished prediction
+    (`csglab.metrics.score`, keys prefixed by nothing; the caller stores them under ``"unpolished"``)."""
+    from csglab.metrics import score
+
+    model, cfg = load_model(checkpoint, k_total, k_neg, faces, device="cpu")
+    prims = predict_start(model, frame, cfg.size)
+    metrics, _ = score(prims, frame, normalise(point_cloud(frame)[0]))
+    return prims, metrics
+
+
+def cli_train(args: Any) -> int:
+    """The ``train`` subcommand of `csglab.cli`: `run_train`, then a one-line summary; exit status 0."""
+    s = run_train(args)
+    val = f", val loss {s['val'][-1]['loss']:.4f}" if s["val"] else ""
+    print(f"{s['steps']} steps in {s['minutes']:.1f} min ({s['images_per_second']:.1f} images/s), "
+          f"train loss {s['train_loss']:.4f}{val} → {s['checkpoint']}")
+    return 0

@@ -3,6 +3,9 @@ determinism, resume, checkpoints and bad input."""
 
 from __future__ import annotations
 
+import json
+import os
+
 import numpy as np
 import pytest
 import torch
@@ -30,10 +33,17 @@ def room():
     return synth.room_scene(5, 160, 120, stream="train")
 
 
-@pytest.fixture
-def cache(tmp_path, monkeypatch):
-    monkeypatch.setenv("CSGLAB_CACHE", str(tmp_path / "cache"))
-    return tmp_path / "cache"
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    """A private CSGLAB_CACHE for this module's generated rooms and scene sets."""
+    path = tmp_path_factory.mktemp("cache")
+    old = os.environ.get("CSGLAB_CACHE")
+    os.environ["CSGLAB_CACHE"] = str(path)
+    yield path
+    if old is None:
+        del os.environ["CSGLAB_CACHE"]
+    else:
+        os.environ["CSGLAB_CACHE"] = old
 
 
 def test_identity_crop_changes_nothing(room) -> None:
@@ -126,7 +136,7 @@ def test_config_bad_input() -> None:
 
 def _cfg(**kw) -> TrainConfig:
     base = dict(k_total=4, k_neg=1, scenes=4, size=(H, W), steps=2, batch=2, n_surface=64, n_free=128,
-                pool_surface=256, pool_free=512, val_scenes=2, val_every=1, checkpoint_every=100)
+                pool_surface=256, pool_free=512, val_scenes=1, val_every=2, checkpoint_every=100)
     base.update(kw)
     return TrainConfig(**base)
 
@@ -135,14 +145,19 @@ def _weights(model) -> list[torch.Tensor]:
     return [t.detach().clone() for t in model.state_dict().values()]
 
 
-def test_train_deterministic_resume_and_overwrite(tmp_path, cache) -> None:
-    a = train(_cfg(steps=4), tmp_path / "a", progress=False)
-    assert a.steps_done == 4 and len(a.history["train"]) == 4 and len(a.history["val"]) == 4
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory, cache):
+    return train(_cfg(steps=4), tmp_path_factory.mktemp("run") / "a", progress=False)
+
+
+def test_train_deterministic_resume_and_overwrite(tmp_path, cache, trained) -> None:
+    a = trained
+    assert a.steps_done == 4 and len(a.history["train"]) == 4 and len(a.history["val"]) == 2
     assert all(np.isfinite(h["loss"]) for h in a.history["train"])
     assert (cache / "train_sets").is_dir()  # the scene set was cached
     # refuses to overwrite without force
     with pytest.raises(ValueError, match="already exists.*force"):
-        train(_cfg(steps=4), tmp_path / "a", progress=False)
+        train(_cfg(steps=4), a.checkpoint.parent, progress=False)
     # 2 steps, then resume to 4: bit-identical to 4 steps in one go (and to a forced rerun)
     train(_cfg(steps=2), tmp_path / "b", progress=False)
     b = train(_cfg(steps=4), tmp_path / "b", resume=True, progress=False)
@@ -166,9 +181,37 @@ def test_train_deterministic_resume_and_overwrite(tmp_path, cache) -> None:
 
 def test_scene_set_cache_roundtrip(cache) -> None:
     a = load_scene_set(2, (H, W), pool_surface=64, pool_free=64)
+    n = len(list((cache / "train_sets").glob("*.pt")))
     b = load_scene_set(2, (H, W), pool_surface=64, pool_free=64)  # from the cache
-    assert len(list((cache / "train_sets").glob("*.pt"))) == 1
+    assert len(list((cache / "train_sets").glob("*.pt"))) == n
     assert np.array_equal(a.frames[1].depth, b.frames[1].depth)
     assert torch.equal(a.pools[1].free, b.pools[1].free)
     with pytest.raises(ValueError, match="source"):
         load_scene_set(2, (H, W), source="imagenet", cache=False)
+
+
+def test_cli_train_and_fit_from_checkpoint(tmp_path, cache, trained, capsys) -> None:
+    from csglab.cli import main
+
+    out = tmp_path / "cli_run"
+    args = ["train", "--k-total", "4", "--k-neg", "1", "--scenes", "4", "--size", f"{H}x{W}", "--steps", "1",
+            "--batch", "2", "--val-scenes", "0", "--out", str(out), "--quiet"]
+    assert main(args) == 0
+    summary = json.loads((out / "train.json").read_text())
+    assert summary["steps"] == 1 and (out / "checkpoint.pt").is_file()
+    assert main(args) == 2  # an existing checkpoint without --force
+    assert "already exists" in capsys.readouterr().err
+    assert main([*args, "--force"]) == 0
+    assert main(["train", "--k-total", "4", "--size", "16x16", "--out", str(tmp_path / "x")]) == 2
+    assert "at least 32x32" in capsys.readouterr().err
+    # fit --checkpoint on a data_samples room (never in training), polishing the network's prediction
+    fit = ["fit", "--sample", "room_001", "--size", f"{W}x{H}", "--k-total", "4", "--k-neg", "1",
+           "--checkpoint", str(trained.checkpoint), "--steps", "2", "--n-free", "2000",
+           "--mesh-resolution", "24", "--quiet", "--out", str(tmp_path / "fit")]
+    assert main(fit) == 0
+    m = json.loads((tmp_path / "fit" / "metrics.json").read_text())
+    assert m["start"] == "network" and m["steps"] == 2
+    assert 0 < m["unpolished"]["absrel"] and 0 < m["absrel"]
+    fit[fit.index("--k-neg") + 1] = "2"
+    assert main(fit) == 2
+    assert "(4, 1, 6), not k_neg=2" in capsys.readouterr().err
