@@ -107,8 +107,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_input_args(fit)
     _add_model_args(fit)
     g = fit.add_argument_group("descent")
-    g.add_argument("--steps", metavar="S", type=_positive, default=1000,
-                   help="AdamW steps (default 1000: a random start needs about that many)")
+    g.add_argument("--steps", metavar="S", type=_positive, default=None,
+                   help="AdamW steps (default 1000: a random start needs about that many; "
+                        "200 with --checkpoint)")
     g.add_argument("--seed", metavar="SEED", type=int, default=0, help="seed of the start and the sampling")
     g.add_argument("--n-free", metavar="N", type=_positive, default=1_000_000,
                    help="free-space samples drawn in the bounding box (default 1000000, the paper's)")
@@ -120,6 +121,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="marching-cubes grid size of mesh.glb (default 128)")
     o.add_argument("--quiet", action="store_true", help="no progress bar")
     fit.set_defaults(run=run_fit)
+    from csglab.train import add_checkpoint_argument, add_train_arguments, cli_train
+
+    add_checkpoint_argument(g)
+    train = sub.add_parser("train", help="train the network start (ResNet-18 RGB-D → primitives)")
+    add_train_arguments(train)
+    train.set_defaults(run=cli_train)
     return parser
 
 
@@ -221,7 +228,13 @@ def run_fit(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     device = torch.device(args.device)
     samples = make_samples(frame, n_free=args.n_free, seed=args.seed)
-    start = random_start(args.k_total, args.k_neg, args.faces, seed=args.seed, samples=samples)
+    args.steps = args.steps or (200 if args.checkpoint else 1000)
+    if args.checkpoint:  # network start (csglab.train); its unpolished metrics go into metrics.json
+        from csglab.train import network_start
+
+        start, unpolished = network_start(args.checkpoint, frame, args.k_total, args.k_neg, args.faces)
+    else:
+        start = random_start(args.k_total, args.k_neg, args.faces, seed=args.seed, samples=samples)
     fit = polish(start.to(device), samples.to(device), steps=args.steps, seed=args.seed,
                  progress=not args.quiet, frame=frame)
     prims, norm = fit.primitives.detach(), samples.normalisation
@@ -236,6 +249,8 @@ def run_fit(args: argparse.Namespace) -> int:
                    seconds_render=rendering.seconds, k_total=args.k_total, k_neg=args.k_neg,
                    faces=args.faces, steps=args.steps, seed=args.seed, size=list(args.size),
                    n_free=args.n_free, source=source)
+    if args.checkpoint:
+        metrics.update(start="network", checkpoint=str(args.checkpoint), unpolished=unpolished)
     _write_atomic(out / "metrics.json", _json_bytes(metrics))
     if not args.quiet:
         print(f"AbsRel {metrics['absrel']:.4f}, normals {metrics['normal_mean']:.1f}°, "
