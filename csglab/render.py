@@ -38,7 +38,8 @@ from csglab.data import Camera
 from csglab.mesh import polytope_vertices
 from csglab.primitives import Primitives
 
-__all__ = ["Rendering", "render", "camera_rays", "MIN_STEP_METRICS", "MIN_STEP_BEAUTY"]
+__all__ = ["Rendering", "render", "camera_rays", "CSGEvaluator", "bounding_spheres", "MIN_STEP_METRICS",
+           "MIN_STEP_BEAUTY"]
 
 MIN_STEP_METRICS = 1e-3
 """The paper's minimum march step for metrics (normalised units)."""
@@ -82,7 +83,7 @@ def camera_rays(camera: Camera) -> tuple[Tensor, Tensor]:
     return r / norm, (1.0 / norm[:, 0])
 
 
-class _CSGEvaluator:
+class CSGEvaluator:
     """csglab.csg's sdf and face triples, evaluated fast for tracing.
 
     Same formulas as `csglab.csg.sdf` / `csglab.csg.face_triples`, but the log-sum-exp is computed only
@@ -208,7 +209,7 @@ def _sphere_interval(origin: Tensor, dirs: Tensor, centers: Tensor, radii: Tenso
     return t0, t1
 
 
-def _trace(ev: _CSGEvaluator, origin: Tensor, dirs: Tensor, t0: Tensor, t1: Tensor, min_step: float,
+def _trace(ev: CSGEvaluator, origin: Tensor, dirs: Tensor, t0: Tensor, t1: Tensor, min_step: float,
            step_scale: float, max_steps: int, bisect_steps: int, chunk: int
            ) -> tuple[Tensor, Tensor, Tensor]:
     """March every ray from t0; returns (t_hit, hit mask, steps)."""
@@ -250,7 +251,7 @@ def _render_one(prims: Primitives, camera: Camera, center: np.ndarray, scale: fl
     dev = prims.device
     dirs, rz = (x.to(dev) for x in camera_rays(camera))
     origin = torch.as_tensor(-center * scale, dtype=torch.float32, device=dev)
-    ev = _CSGEvaluator(prims)
+    ev = CSGEvaluator(prims)
     t0, t1 = _sphere_interval(origin, dirs, *bounding_spheres(prims))
     t, hit, steps = _trace(ev, origin, dirs, t0, t1, min_step, step_scale, max_steps, bisect_steps, chunk)
     idx = torch.nonzero(hit).squeeze(-1)

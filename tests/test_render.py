@@ -7,7 +7,7 @@ import torch
 from csglab import Primitives
 from csglab.csg import face_triples, sdf
 from csglab.data import Camera
-from csglab.render import _CSGEvaluator, render
+from csglab.render import CSGEvaluator, render
 from csglab.sampling import Normalisation
 
 CAM = Camera(fx=40.0, fy=40.0, cx=15.5, cy=11.5, width=32, height=24)
@@ -77,7 +77,7 @@ def test_rays_that_miss_are_empty_and_batches_stack():
 def test_fast_evaluator_equals_csg(k_total, k_neg, faces):
     p = Primitives.random(k_total, k_neg, faces, seed=3)
     x = torch.rand(4000, 3) - 0.5
-    ev = _CSGEvaluator(p)
+    ev = CSGEvaluator(p)
     with torch.no_grad():
         torch.testing.assert_close(ev.sdf(x, 1000), sdf(p, x), atol=1e-6, rtol=0)
         g, tri = ev.surface(x)
