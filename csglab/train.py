@@ -649,17 +649,17 @@ def predict_start(model: PrimitiveNet | str | os.PathLike, frame: RGBDFrame,
     return prims
 
 
-def compare_starts(model: PrimitiveNet | str | os.PathLike, frames: list[RGBDFrame], steps: int = 200,
-                   every: int = 10, seed: int = 0, n_free: int = 250_000, size: tuple[int, int] | None = None,
-                   progress: bool = False) -> dict[str, Any]:
-    """The paper's Fig. FineTune12 at kit scale: depth AbsRel against polishing steps, from the
-    network's prediction (`predict_start`) and from a random start (`csglab.fit.random_start` with
-    the same seed), on each frame (`csglab.fit.polish` with the paper's schedule for ``steps`` steps;
-    AbsRel every ``every`` steps, by `csglab.metrics.absrel` of a `csglab.render.render`).
+def compare_starts(model: PrimitiveNet | str | os.PathLike, frames: list[RGBDFrame], network_steps: int = 50,
+                   random_steps: int = 200, every: int = 10, seed: int = 0, n_free: int = 100_000,
+                   size: tuple[int, int] | None = None, progress: bool = False) -> dict[str, Any]:
+    """The paper's Fig. FineTune12 at kit scale: depth AbsRel against polishing steps from the
+    network's prediction (`predict_start`, a ``network_steps`` schedule) and from a random start
+    (`csglab.fit.random_start`, same seed, a ``random_steps`` schedule), on each frame.
 
-    Returns {"steps": [0, every, …, steps], "network": (F, S) AbsRel, "random": (F, S), "names"}.
-    Note: a run of ``steps`` steps is one schedule (warm-up 25%, halvings at 50% and 75%), so the
-    curve at step s < steps is not a run of s steps; `polish_and_score` gives those."""
+    Each run is one complete `csglab.fit.polish` schedule (warm-up over 25%, lr halved at 50% and 75%);
+    AbsRel (`csglab.metrics.absrel` of a `csglab.render.render`) is taken every ``every`` steps and at
+    the start. Returns {"network": {"steps": [...], "absrel": (F, S)}, "random": {...}, "names": [...]}.
+    """
     from tqdm.auto import tqdm
 
     from csglab.fit import polish, random_start
@@ -669,6 +669,7 @@ def compare_starts(model: PrimitiveNet | str | os.PathLike, frames: list[RGBDFra
     if not isinstance(model, PrimitiveNet):
         model, cfg = load_model(model)
         size = cfg.size if size is None else size
+    runs = {"network": network_steps, "random": random_steps}
     curves: dict[str, list[list[float]]] = {"network": [], "random": []}
     for frame in tqdm(frames, desc="frames", disable=not progress):
         samples = make_samples(frame, n_free=n_free, seed=seed)
@@ -676,16 +677,18 @@ def compare_starts(model: PrimitiveNet | str | os.PathLike, frames: list[RGBDFra
         def score(p: Primitives, frame: RGBDFrame = frame, samples: Samples = samples) -> dict[str, float]:
             return {"absrel": absrel(frame, render(p, frame.camera, normalisation=samples.normalisation))}
 
-        starts = {"network": predict_start(model, frame, size).to(samples.points.device),
+        starts = {"network": predict_start(model, frame, size),
                   "random": random_start(model.k_total, model.k_neg, model.faces, seed=seed, samples=samples,
                                          mode=model.mode)}
         for name, p0 in starts.items():
-            fit = polish(p0, samples, steps=steps, seed=seed, metrics_every=every, metrics_fn=score,
+            fit = polish(p0, samples, steps=runs[name], seed=seed, metrics_every=every, metrics_fn=score,
                          progress=False)
             curves[name].append([score(p0)["absrel"]] + [m["absrel"] for m in fit.metrics])
-    marks = [0] + list(range(every, steps, every)) + [steps]
-    return {"steps": marks, "network": np.asarray(curves["network"]), "random": np.asarray(curves["random"]),
-            "names": [f.name for f in frames]}
+    out: dict[str, Any] = {"names": [f.name for f in frames]}
+    for name, steps in runs.items():
+        out[name] = {"steps": [0] + list(range(every, steps, every)) + [steps],
+                     "absrel": np.asarray(curves[name])}
+    return out
 
 
 def polish_and_score(start: Primitives, frame: RGBDFrame, samples: Samples, steps: int, seed: int = 0
@@ -732,6 +735,8 @@ def add_train_arguments(parser: Any) -> None:
     p.add_argument("--no-augment", action="store_true", help="no random flip / scale / crop")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when present)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="CPU threads for torch (default: torch's; 1 is much faster on a busy shared machine)")
     p.add_argument("--out", required=True, help="output folder (checkpoint.pt, train.json)")
     p.add_argument("--force", action="store_true", help="overwrite an existing checkpoint")
     p.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
@@ -741,6 +746,10 @@ def add_train_arguments(parser: Any) -> None:
 def run_train(args: Any) -> dict[str, Any]:
     """``python -m csglab train``: train, write ``out/checkpoint.pt`` and ``out/train.json`` (a summary:
     steps, minutes, images/s, last training loss, validation history); returns the summary."""
+    if args.threads is not None:
+        if args.threads < 1:
+            raise ValueError(f"--threads must be ≥ 1, got {args.threads}")
+        torch.set_num_threads(args.threads)
     cfg = TrainConfig(k_total=args.k_total, k_neg=args.k_neg, faces=args.faces, scenes=args.scenes,
                       size=_parse_size(args.size), steps=args.steps, batch=args.batch, lr=args.lr,
                       seed=args.seed, source="nyu" if args.nyu_mat else "rooms", nyu_mat=args.nyu_mat,
