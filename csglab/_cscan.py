@@ -133,6 +133,21 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
                     #pragma omp simd
                     for (int l = 0; l < LANES; l++) m[l] = h[i][l] > m[l] ? h[i][l] : m[l];
                 }
+                float *kv = tv + (int64_t)k * G; int32_t *kix = ti + (int64_t)k * G;
+                float worst = kv[0];
+                /* Far block: phi >= m, so where sigma*m > 20 on every lane C_k <= e^-20 = 2e-9 and
+                   dC/dphi <= sigma*2e-9: skip the exponentials, with C = dC = 0 and phi = m (a lower
+                   bound, used only to rank primitives that are all as far). No guide lane can enter
+                   the top-G either (phi >= m >= worst), so guidance is unchanged. */
+                const float *gmk = k < kpos ? gp : gn;
+                int far = 1;
+                #pragma omp simd reduction(&:far)
+                for (int l = 0; l < LANES; l++)
+                    far &= (sigma * m[l] > 20.f) & !(gmk[l] > 0.5f && m[l] < worst);
+                if (far) {
+                    #pragma omp simd
+                    for (int l = 0; l < LANES; l++) { phi[l] = m[l]; c[l] = 0.f; dc[l] = 0.f; }
+                } else {
                 for (int i = 0; i < F; i++) {
                     #pragma omp simd
                     for (int l = 0; l < LANES; l++) {
@@ -154,6 +169,7 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
                     #pragma omp simd
                     for (int l = 0; l < LANES; l++) w[i][l] *= s[l];  /* softmax_i(delta h) */
                 }
+                }
                 int pos = k < kpos;
                 float *bb = pos ? bp : bn, *ss = pos ? sp : sn;
                 int32_t *aa = pos ? ap : an;
@@ -164,8 +180,7 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
                     bb[l] = better ? phi[l] : bb[l]; aa[l] = better ? k : aa[l]; ss[l] += c[l];
                 }
                 /* guidance: the G smallest phi_k over guide points; rarely anything to insert. */
-                float *kv = tv + (int64_t)k * G; int32_t *kix = ti + (int64_t)k * G;
-                float worst = kv[0], lo = FLT_MAX, cx = ctr[3 * k], cy = ctr[3 * k + 1], cz = ctr[3 * k + 2];
+                float lo = FLT_MAX, cx = ctr[3 * k], cy = ctr[3 * k + 1], cz = ctr[3 * k + 2];
                 int any = 0;
                 #pragma omp simd reduction(|:any) reduction(min:lo)
                 for (int l = 0; l < LANES; l++) {

@@ -6,7 +6,8 @@ warm-up over the first 25% of the steps, halved at 50% and again at 75% (`lr_at`
 fresh random 10% of the samples: the samples are shuffled once per *epoch* of ⌈1/fraction⌉ steps and
 each step takes the next 10% slice, so every step is a uniform random subset without replacement
 (consecutive steps of one epoch are disjoint) and a full `randperm` of ~1M samples is paid only once
-every 10 steps. Deterministic per ``seed``.
+every 10 steps. Each subset is visited in spatial order (`spatial_order`), which lets the loss kernel
+skip whole blocks of points that are far from a primitive. Deterministic per ``seed``.
 
 Batched: primitives with batch shape (B,) are B independent sets (an ensemble on one frame, or B
 frames with a list of B `Samples`); their losses are summed, so each set follows exactly the path
@@ -90,30 +91,46 @@ def _as_list(samples, batch: tuple[int, ...]) -> list | None:
     return None
 
 
+def spatial_order(points: Tensor, cells: int = 32) -> Tensor:
+    """A permutation putting ``points`` (N, 3) in raster order of a cells³ grid over their bounding
+    box, so that consecutive points lie close together (the order is otherwise irrelevant: every
+    loss is a sum over points)."""
+    p = points.detach().float().cpu()
+    lo, hi = p.amin(0), p.amax(0)
+    q = ((p - lo) / (hi - lo).clamp_min(1e-12) * cells).long().clamp_(0, cells - 1)
+    return torch.argsort((q[:, 0] * cells + q[:, 1]) * cells + q[:, 2], stable=True)
+
+
 class _Sampler:
     """Epoch-shuffled random subsets of one sample set (see the module docstring)."""
 
     def __init__(self, samples, fraction: float, seed: int, device: torch.device):
         if not 0.0 < fraction <= 1.0:
             raise ValueError(f"fraction must be in (0, 1], got {fraction}")
-        self.points = samples.points.to(device=device, dtype=torch.float32)
-        self.labels = samples.labels.to(device=device, dtype=torch.float32)
-        self.kind = samples.kind.to(device)
-        self.n = len(self.points)
-        if self.n == 0:
+        if len(samples.points) == 0:
             raise ValueError("samples are empty")
+        order = spatial_order(samples.points)
+        self.points = samples.points[order].to(device=device, dtype=torch.float32)
+        self.labels = samples.labels[order].to(device=device, dtype=torch.float32)
+        self.kind = samples.kind[order].to(device)
+        self.n = len(self.points)
         self.k = max(1, round(fraction * self.n))
         self.per_epoch = max(1, self.n // self.k)
         self.gen = torch.Generator().manual_seed(int(seed))
         self.step = 0
-        self.perm = None
+        self.order = None
 
     def next(self) -> tuple[Tensor, Tensor, Tensor]:
         j = self.step % self.per_epoch
         if j == 0:
-            self.perm = torch.randperm(self.n, generator=self.gen).to(self.points.device)
+            # sample i goes to step perm[i] // k of this epoch (disjoint uniform subsets of exactly k);
+            # the stable sort by step keeps each subset in spatial order, which lets the loss kernel
+            # skip blocks of points far from a primitive
+            slot = torch.randperm(self.n, generator=self.gen) // self.k
+            slot = slot.to(torch.int16 if self.per_epoch < 2 ** 15 else torch.int64)  # a faster sort
+            self.order = torch.sort(slot, stable=True).indices.to(self.points.device)
         self.step += 1
-        idx = self.perm[j * self.k:(j + 1) * self.k]
+        idx = self.order[j * self.k:(j + 1) * self.k]
         return self.points[idx], self.labels[idx], self.kind[idx]
 
 

@@ -44,6 +44,27 @@ def test_fast_matches_reference_values_and_gradients(backend, shape):
     assert torch.allclose(g_fast, g_ref, rtol=1e-3, atol=1e-6)
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_far_blocks_skipped_exactly(backend):
+    """Spatially ordered points over a wide box, small primitives: most 16-point blocks are far from
+    most primitives, which the C kernel skips (C ≤ e^-20); values and gradients still match."""
+    from csglab.fit import spatial_order
+
+    p = Primitives.random(10, 3, 6, seed=4, size=(0.05, 0.12))
+    g = torch.Generator().manual_seed(4)
+    x = torch.rand(6000, 3, generator=g) * 2.4 - 1.2
+    y = (x[:, 1] > 0.1).float()
+    kind = torch.randint(0, 3, (6000,), generator=g)
+    order = spatial_order(x)
+    x, y, kind = x[order], y[order], kind[order]
+    w = LossWeights()
+    fast, g_fast = _grads(p, lambda q: loss_terms(q, x, y, kind, w, backend=backend))
+    ref, g_ref = _grads(p, lambda q: reference_terms(q, x, y, kind, w))
+    for name in (*TERMS, "total"):
+        assert fast[name] == pytest.approx(ref[name], rel=1e-4, abs=1e-7), name
+    assert torch.allclose(g_fast, g_ref, rtol=1e-3, atol=1e-6)
+
+
 def test_hand_computed_terms_on_one_cube():
     cube = Primitives.cuboid([0, 0, 0], [0.4, 0.4, 0.4], sharpness=299.0)
     x = torch.tensor([[0.0, 0.0, 0.0], [0.45, 0.0, 0.0], [0.0, 0.3, 0.0]])
