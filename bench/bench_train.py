@@ -70,9 +70,9 @@ def throughput(batch: int, steps: int, warmup: int, repeats: int, size: tuple[in
             "images_per_second_median": statistics.median(r["images_per_second"] for r in runs), "runs": runs}
 
 
-def compare(minutes: float, out: str, batch: int, n_free: int, rooms: int | None) -> dict:
+def compare(minutes: float, out: str, batch: int, n_free: int, rooms: int | None, lr: float) -> dict:
     cfg = TrainConfig(k_total=12, k_neg=4, scenes=256, size=(120, 160), steps=1_000_000, batch=batch,
-                      minutes=minutes, val_every=100, checkpoint_every=1_000_000)
+                      minutes=minutes, val_every=100, checkpoint_every=1_000_000, lr=lr)
     r = train(cfg, out, force=True, progress=True)
     names = [n for n in data.list_samples() if n.startswith("room_")][:rooms]
     rows = []
@@ -91,6 +91,7 @@ def compare(minutes: float, out: str, batch: int, n_free: int, rooms: int | None
     wins = sum(row["network_50"] < row["random_200"] for row in rows)
     return {"benchmark": "network_vs_random_start", "train_minutes": r.seconds / 60,
             "train_steps": r.steps_done, "train_images_per_second": r.images_per_second, "batch": batch,
+            "lr": lr,
             "scenes": 256, "size": [120, 160], "eval_rooms": len(rows), "eval_size": [120, 160],
             "n_free": n_free, "mean_absrel": mean,
             "network50_beats_random200": mean["network_50"] < mean["random_200"],
@@ -107,10 +108,11 @@ def main() -> None:
     p.add_argument("--minutes", type=float, default=5.0)
     p.add_argument("--n-free", type=int, default=100_000)
     p.add_argument("--rooms", type=int, default=None, help="evaluate on the first N rooms only")
+    p.add_argument("--lr", type=float, default=2e-4, help="--compare: AdamW learning rate")
     p.add_argument("--out", default="/tmp/csglab_bench_train")
     a = p.parse_args()
     if a.compare:
-        print(json.dumps(compare(a.minutes, a.out, a.batch, a.n_free, a.rooms), indent=2))
+        print(json.dumps(compare(a.minutes, a.out, a.batch, a.n_free, a.rooms, a.lr), indent=2))
     else:
         print(json.dumps(throughput(a.batch, a.steps, a.warmup, a.repeats, (120, 160)), indent=2))
 

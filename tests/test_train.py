@@ -215,3 +215,23 @@ def test_cli_train_and_fit_from_checkpoint(tmp_path, cache, trained, capsys) -> 
     fit[fit.index("--k-neg") + 1] = "2"
     assert main(fit) == 2
     assert "(4, 1, 6), not k_neg=2" in capsys.readouterr().err
+
+
+def test_nyu_mat_source(tmp_path) -> None:
+    import h5py
+
+    rng = np.random.default_rng(0)
+    path = tmp_path / "nyu.mat"
+    with h5py.File(path, "w") as f:  # laid out like nyu_depth_v2_labeled.mat (column-major, 640x480)
+        f["images"] = rng.integers(0, 255, (3, 3, 640, 480), dtype=np.uint8)
+        f["depths"] = rng.uniform(1, 4, (3, 640, 480)).astype(np.float32)
+    tr = load_scene_set(2, (H, W), "train", source="nyu", nyu_mat=str(path), pool_surface=64, pool_free=64,
+                        cache=False)
+    va = load_scene_set(1, (H, W), "val", source="nyu", nyu_mat=str(path), pool_surface=64, pool_free=64,
+                        cache=False)
+    assert tr.names == ["nyu_0000", "nyu_0001"] and va.names == ["nyu_0002"]  # held out: the file's last
+    assert tr.frames[0].depth.shape == (H, W) and len(tr.pools[1].free) > 0
+    with pytest.raises(ValueError, match="has 3 frames, 5 asked"):
+        load_scene_set(5, (H, W), source="nyu", nyu_mat=str(path), cache=False)
+    with pytest.raises(ValueError, match="needs the path"):
+        load_scene_set(2, (H, W), source="nyu", cache=False)
