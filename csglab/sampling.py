@@ -8,7 +8,10 @@ cube -> samples:
   inside ``p + eps r`` (behind the surface, label 1) and outside ``p - eps r``
   (in front of it, label 0), eps = 0.02 in normalised units (eps / scale metres);
 * **free-space ("bbx") samples**, uniform in the slightly padded bounding box of the
-  point cloud, labelled by the depth test below.
+  point cloud, extended towards the camera down to the near plane z = near·z_min (half the
+  nearest observed depth by default), labelled by the depth test below. Without that extension
+  nothing penalises a primitive that grows out of the box towards the camera, where it occludes
+  the scene in every rendering (seen on data_samples room_004: AbsRel 0.29 → see the bench notes).
 
 Depth test for a free-space sample q, projected to pixel (u, v) with observed depth D:
 ``z_q < D`` -> in front of the observed surface, seen empty by the camera -> label 0;
@@ -229,14 +232,18 @@ def make_samples(
     n_free: int = 1_000_000,
     seed: int = 0,
     pad: float = 0.05,
+    near: float = 0.5,
 ) -> Samples:
     """The paper's samples for one frame (see the module docstring for the rules).
 
     ``epsilon`` (normalised units) separates each surface sample from the surface along
     its camera ray; ``n_free`` free-space samples are drawn uniformly in the bounding box
-    padded by ``pad`` (normalised units) on each side, then those projecting outside
-    the image or onto invalid pixels are dropped, so ``len(samples) <= 2 M + n_free``.
+    padded by ``pad`` (normalised units) on each side and extended towards the camera to the
+    plane z = ``near``·(nearest observed depth), then those projecting outside the image or onto
+    invalid pixels are dropped, so ``len(samples) <= 2 M + n_free``.
     """
+    if not 0 < near <= 1:
+        raise ValueError(f"near must be in (0, 1], got {near}")
     if not epsilon > 0:
         raise ValueError(f"epsilon must be positive, got {epsilon}")
     if n_free < 0:
@@ -254,10 +261,11 @@ def make_samples(
     outside = (pts - off - center) * scale
     surface = (pts - center) * scale
 
-    # Free-space samples, uniform in the padded normalised bounding box.
+    # Free-space samples, uniform in the padded normalised bounding box, extended to the near plane.
     rng = np.random.default_rng(seed)
     lo = surface.min(0) - pad
     hi = surface.max(0) + pad
+    lo[2] = min(lo[2], (np.float32(near) * pts[:, 2].min() - center[2]) * scale)
     q = rng.random((n_free, 3), dtype=np.float32)
     q *= hi - lo
     q += lo

@@ -120,7 +120,13 @@ def test_free_samples_depth_test_and_no_invalid_pixels(frame, samples):
     assert 0.05 < lab.mean() < 0.95  # both free and occupied space are represented
     p = samples.points[free]
     s = samples.surface
-    assert torch.all(p >= s.min(0).values - 0.05 - 1e-5) and torch.all(p <= s.max(0).values + 0.05 + 1e-5)
+    lo = s.min(0).values - 0.05 - 1e-5
+    lo[2] = min(float(lo[2]), (0.5 * frame.depth[frame.valid].min() - samples.normalisation.center[2])
+                * samples.normalisation.scale - 1e-5)
+    assert torch.all(p >= lo) and torch.all(p <= s.max(0).values + 0.05 + 1e-5)
+    # the box reaches towards the camera: nearer than any observed point there is only free space
+    near = q[:, 2] < frame.depth[frame.valid].min()
+    assert near.sum() > 100 and (samples.labels[free].numpy()[near] == 0).all()
 
 
 def test_real_frame_samples_avoid_holes(real_frame):
