@@ -341,7 +341,10 @@ def load_scene_set(n: int, size: tuple[int, int] = (120, 160), split: str = "tra
         raise ValueError(f"the number of scenes must be a positive integer, got {n!r}")
     if split not in ("train", "val"):
         raise ValueError(f"split must be 'train' or 'val', got {split!r}")
-    key = json.dumps({"v": 1, "n": n, "size": list(size), "split": split, "source": source,
+    import csglab.sampling  # the key covers the sampling code: a change there rebuilds the cache
+
+    code = hashlib.sha1(Path(csglab.sampling.__file__).read_bytes()).hexdigest()[:12]
+    key = json.dumps({"v": 1, "code": code, "n": n, "size": list(size), "split": split, "source": source,
                       "pool": [pool_surface, pool_free], "seed": seed, "eps": epsilon,
                       "nyu": [str(nyu_mat), str(nyu_splits)]}, sort_keys=True)
     digest = hashlib.sha1(key.encode()).hexdigest()[:12]
