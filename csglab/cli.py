@@ -1,7 +1,7 @@
 """Command line: ``python -m csglab fit …`` (also installed as ``csglab``).
 
     csglab fit (--sample NAME | --rgb PATH --depth PATH --camera PATH) --k-total K --k-neg N
-               [--faces 6] [--steps 1000] [--seed 0] [--size 320x240] [--n-free 1000000]
+               [--faces 6] [--steps 1000] [--seed 0] [--size 240x320] [--n-free 1000000]
                [--device cpu] [--mesh-resolution 128] [--quiet] --out DIR
 
 fits K primitives (the last N negative) to one RGB-D frame by descent from a random start (paper supp.
@@ -47,13 +47,12 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _size(text: str) -> tuple[int, int]:
+    from csglab.data import parse_size
+
     try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"size must look like 320x240, got {text!r}") from None
-    if w <= 0 or h <= 0:
-        raise argparse.ArgumentTypeError(f"size must be positive, got {text!r}")
-    return w, h
+        return parse_size(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def _positive(text: str) -> int:
@@ -84,9 +83,9 @@ def _add_input_args(p: argparse.ArgumentParser) -> None:
                    help="depth: 16-bit PNG in camera.json's depth_scale units (0 = invalid) or .npy metres")
     g.add_argument("--camera", metavar="PATH", type=Path,
                    help="camera JSON with fx, fy, cx, cy, width, height (and depth_scale, default 1000)")
-    g.add_argument("--size", metavar="WxH", type=_size, default=(320, 240),
-                   help="resize the frame (intrinsics follow) to this size before fitting (default 320x240, "
-                        "the paper's)")
+    g.add_argument("--size", metavar="HxW", type=_size, default=(240, 320),
+                   help="resize the frame (intrinsics follow) to this size before fitting, height first "
+                        "(default 240x320, the paper's NYUv2 size)")
 
 
 def _add_model_args(p: argparse.ArgumentParser) -> None:
@@ -142,7 +141,7 @@ def _load_frame(args: argparse.Namespace):
         frame, source = load_rgbd(*files, name=args.rgb.stem), f"rgbd:{args.rgb}"
     else:
         raise ValueError("an input frame is needed: --sample NAME, or --rgb, --depth and --camera together")
-    w, h = args.size
+    h, w = args.size
     return (frame if (frame.width, frame.height) == (w, h) else frame.resized(w, h)), source
 
 

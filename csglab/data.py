@@ -45,6 +45,7 @@ __all__ = [
     "real_rgbd_dir",
     "load_real_frame",
     "cache_dir",
+    "parse_size",
 ]
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -59,6 +60,17 @@ def _require_file(path: str | os.PathLike) -> Path:
     if not p.is_file():
         raise MissingFileError(f"missing file: {p}")
     return p
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``"240x320"`` → (height, width): height first, as the paper writes image sizes."""
+    try:
+        h, w = (int(v) for v in str(text).lower().split("x"))
+    except ValueError:
+        raise ValueError(f"size must look like HxW, height first (e.g. 240x320), got {text!r}") from None
+    if h <= 0 or w <= 0:
+        raise ValueError(f"size must be positive, got {text!r}")
+    return h, w
 
 
 # --------------------------------------------------------------------------- camera

@@ -41,7 +41,7 @@ from torchvision import tv_tensors
 from torchvision.transforms import v2
 from torchvision.transforms.v2 import functional as TF
 
-from csglab.data import Camera, RGBDFrame, cache_dir, load_frame_dir, load_nyu_mat, nyu_split
+from csglab.data import Camera, RGBDFrame, cache_dir, load_frame_dir, load_nyu_mat, nyu_split, parse_size
 from csglab.losses import LossWeights, loss_terms
 from csglab.net import PrimitiveNet, check_input_size, load_checkpoint, prepare_input, save_checkpoint
 from csglab.primitives import Primitives, default_mode
@@ -709,14 +709,6 @@ def polish_and_score(start: Primitives, frame: RGBDFrame, samples: Samples, step
 # ------------------------------------------------------------------------------ CLI
 
 
-def _parse_size(text: str) -> tuple[int, int]:
-    try:
-        h, w = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise ValueError(f"--size must look like HxW (e.g. 120x160), got {text!r}") from None
-    return h, w
-
-
 def add_train_arguments(parser: Any) -> None:
     """The options of ``python -m csglab train`` (an argparse parser or subparser)."""
     p = parser
@@ -754,7 +746,7 @@ def run_train(args: Any) -> dict[str, Any]:
             raise ValueError(f"--threads must be ≥ 1, got {args.threads}")
         torch.set_num_threads(args.threads)
     cfg = TrainConfig(k_total=args.k_total, k_neg=args.k_neg, faces=args.faces, scenes=args.scenes,
-                      size=_parse_size(args.size), steps=args.steps, batch=args.batch, lr=args.lr,
+                      size=parse_size(args.size), steps=args.steps, batch=args.batch, lr=args.lr,
                       seed=args.seed, source="nyu" if args.nyu_mat else "rooms", nyu_mat=args.nyu_mat,
                       nyu_splits=args.nyu_splits, augment=not args.no_augment, val_scenes=args.val_scenes,
                       val_every=args.val_every, checkpoint_every=args.checkpoint_every, minutes=args.minutes)

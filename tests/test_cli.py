@@ -45,7 +45,7 @@ def test_bad_input_exits_2_with_one_line(argv, needle, tmp_path, capsys):
 def test_fit_writes_the_four_files(tmp_path):
     out = tmp_path / "run"
     code = main(["fit", "--sample", "room_000", "--k-total", "4", "--k-neg", "1", "--steps", "3",
-                 "--size", "40x30", "--n-free", "3000", "--mesh-resolution", "24", "--quiet",
+                 "--size", "30x40", "--n-free", "3000", "--mesh-resolution", "24", "--quiet",
                  "--out", str(out)])
     assert code == 0
     m = json.loads((out / "metrics.json").read_text())

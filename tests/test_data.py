@@ -289,3 +289,13 @@ def test_nyu_split(tmp_path):
     assert tr.min() >= 0 and max(tr.max(), te.max()) == 1448
     with pytest.raises(ValueError, match="split must be"):
         data.nyu_split("val", tmp_path / "splits.mat")
+
+
+def test_parse_size_height_first():
+    from csglab.data import parse_size
+
+    assert parse_size("240x320") == (240, 320)
+    with pytest.raises(ValueError, match="HxW"):
+        parse_size("240by320")
+    with pytest.raises(ValueError, match="positive"):
+        parse_size("0x320")
