@@ -28,12 +28,13 @@ import argparse
 import json
 import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
+
+from csglab.atomic import write_bytes
 
 EXIT_USAGE = 2
 FIT_FORMAT = "csglab.fit/1"
@@ -145,17 +146,6 @@ def _load_frame(args: argparse.Namespace):
     return (frame if (frame.width, frame.height) == (w, h) else frame.resized(w, h)), source
 
 
-def _write_atomic(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _json_bytes(obj) -> bytes:
     return (json.dumps(obj, indent=2, allow_nan=False) + "\n").encode()
 
@@ -165,7 +155,7 @@ def save_primitives(path: Path, prims, normalisation, camera, frame_shape, sourc
     doc = {"format": FIT_FORMAT, "primitives": prims.detach().to("cpu").to_dict(),
            "normalisation": normalisation.to_dict(), "camera": camera.to_dict(),
            "frame_shape": [int(frame_shape[0]), int(frame_shape[1])], "source": source}
-    _write_atomic(Path(path), _json_bytes(doc))
+    write_bytes(Path(path), _json_bytes(doc))
 
 
 def load_primitives(path: str | os.PathLike):
@@ -250,7 +240,7 @@ def run_fit(args: argparse.Namespace) -> int:
                    n_free=args.n_free, source=source)
     if args.checkpoint:
         metrics.update(start="network", checkpoint=str(args.checkpoint), unpolished=unpolished)
-    _write_atomic(out / "metrics.json", _json_bytes(metrics))
+    write_bytes(out / "metrics.json", _json_bytes(metrics))
     if not args.quiet:
         print(f"AbsRel {metrics['absrel']:.4f}, normals {metrics['normal_mean']:.1f}°, "
               f"{metrics['seconds']:.1f} s → {out}")

@@ -18,6 +18,7 @@ optional ``labels.png`` (uint16 instance ids, 0 = none), ``classes.json``
 
 from __future__ import annotations
 
+import io
 import json
 import os
 from dataclasses import dataclass, field, replace
@@ -26,6 +27,8 @@ from typing import Any
 
 import numpy as np
 from PIL import Image
+
+from csglab.atomic import write_bytes
 
 __all__ = [
     "Camera",
@@ -374,7 +377,9 @@ def load_rgbd(
 
 def _png_bytes_save(img: Image.Image, path: Path) -> None:
     # No metadata chunks, fixed compression: the bytes depend only on the pixels.
-    img.save(path, format="PNG", optimize=False, compress_level=9)
+    buf = io.BytesIO()
+    img.save(buf, format="PNG", optimize=False, compress_level=9)
+    write_bytes(path, buf.getvalue())
 
 
 def save_frame(frame: RGBDFrame, out_dir: str | os.PathLike, *, normals: bool = True) -> Path:
@@ -395,10 +400,10 @@ def save_frame(frame: RGBDFrame, out_dir: str | os.PathLike, *, normals: bool = 
     if normals and frame.normals is not None:
         n8 = np.round((np.clip(frame.normals, -1, 1) + 1.0) * 127.5).astype(np.uint8)
         _png_bytes_save(Image.fromarray(n8, mode="RGB"), out / "normals.png")
-    (out / "camera.json").write_text(json.dumps(cam.to_dict(), indent=2) + "\n")
+    write_bytes(out / "camera.json", (json.dumps(cam.to_dict(), indent=2) + "\n").encode())
     if frame.classes is not None:
         classes = {str(k): v for k, v in sorted(frame.classes.items())}
-        (out / "classes.json").write_text(json.dumps(classes, indent=2) + "\n")
+        write_bytes(out / "classes.json", (json.dumps(classes, indent=2) + "\n").encode())
     return out
 
 

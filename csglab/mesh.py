@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import itertools
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +17,7 @@ import torch
 import trimesh
 from skimage.measure import marching_cubes
 
+from csglab.atomic import write_bytes
 from csglab.csg import face_triples, sdf
 from csglab.primitives import Primitives
 
@@ -125,16 +125,7 @@ def export(mesh: trimesh.Trimesh, path: str | os.PathLike) -> Path:
     if not path.parent.is_dir():
         raise ValueError(f"folder does not exist: {path.parent}")
     data = mesh.export(file_type=suffix[1:])
-    data = data.encode() if isinstance(data, str) else data
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return write_bytes(path, data.encode() if isinstance(data, str) else data)
 
 
 # ---- exact ground-truth solids (manifold3d booleans) ----------------------------------------------

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import os
 import platform
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +37,7 @@ import torch
 import torchvision
 from torch import Tensor, nn
 
+from csglab.atomic import atomic_path
 from csglab.data import RGBDFrame
 from csglab.primitives import Primitives, default_mode, layout_size
 from csglab.sampling import Normalisation
@@ -199,17 +199,8 @@ def save_checkpoint(path: str | os.PathLike, model: PrimitiveNet, config: dict[s
         "model": model.config(), "config": dict(config or {}), "versions": library_versions(),
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()}, **extra,
     }
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(payload, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path) as tmp:
+        torch.save(payload, tmp)
     return path
 
 

@@ -41,6 +41,7 @@ from torchvision import tv_tensors
 from torchvision.transforms import v2
 from torchvision.transforms.v2 import functional as TF
 
+from csglab.atomic import atomic_path
 from csglab.data import Camera, RGBDFrame, cache_dir, load_frame_dir, load_nyu_mat, nyu_split, parse_size
 from csglab.losses import LossWeights, loss_terms
 from csglab.net import PrimitiveNet, check_input_size, load_checkpoint, prepare_input, save_checkpoint
@@ -360,9 +361,8 @@ def load_scene_set(n: int, size: tuple[int, int] = (120, 160), split: str = "tra
     out = SceneSet(frames, pools, [f.name or f"{source}_{i}" for i, f in enumerate(frames)])
     if cache:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
-        torch.save(out.to_dict(), tmp)
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            torch.save(out.to_dict(), tmp)
     return out
 
 

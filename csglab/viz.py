@@ -9,13 +9,13 @@ without a value (invalid depth, a ray that missed) are black. GT and fitted dept
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import matplotlib
 import numpy as np
 from matplotlib.figure import Figure
 
+from csglab.atomic import atomic_path
 from csglab.data import RGBDFrame
 from csglab.render import Rendering
 from csglab.sampling import gt_normals
@@ -110,16 +110,9 @@ def compare_panels(frame: RGBDFrame, rendering: Rendering, title: str | None = N
 
 def save_figure(fig: Figure, path: str | os.PathLike, dpi: int = 100) -> Path:
     """Write a figure as PNG atomically (temp file in the same folder + os.replace)."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=dpi)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return Path(path)
 
 
 def save_render_png(path: str | os.PathLike, frame: RGBDFrame, rendering: Rendering,
