@@ -576,7 +576,9 @@ def train(config: TrainConfig, out_dir: str | os.PathLike, *, force: bool = Fals
 
     start = time.perf_counter()
     t_run, images = 0.0, 0
-    bar = tqdm(total=config.steps, initial=step, desc="train", disable=not progress)
+    # with a time limit the step count is only a cap: no total, so no bogus remaining-time estimate
+    bar = tqdm(total=None if config.minutes is not None else config.steps, initial=step, desc="train",
+               disable=not progress)
     try:
         while step < config.steps:
             t0 = time.perf_counter()
