@@ -98,7 +98,10 @@ def spatial_order(points: Tensor, cells: int = 32) -> Tensor:
     p = points.detach().float().cpu()
     lo, hi = p.amin(0), p.amax(0)
     q = ((p - lo) / (hi - lo).clamp_min(1e-12) * cells).long().clamp_(0, cells - 1)
-    return torch.argsort((q[:, 0] * cells + q[:, 1]) * cells + q[:, 2], stable=True)
+    key = (q[:, 0] * cells + q[:, 1]) * cells + q[:, 2]
+    if cells ** 3 <= 2 ** 15:
+        key = key.to(torch.int16)  # the default 32³ keys fit, and sort much faster
+    return torch.argsort(key, stable=True)
 
 
 class _Sampler:
@@ -112,7 +115,7 @@ class _Sampler:
         order = spatial_order(samples.points)
         self.points = samples.points[order].to(device=device, dtype=torch.float32)
         self.labels = samples.labels[order].to(device=device, dtype=torch.float32)
-        self.kind = samples.kind[order].to(device)
+        self.kind = samples.kind[order].to(device=device, dtype=torch.int8)  # 0..2: cheaper to gather
         self.n = len(self.points)
         self.k = max(1, round(fraction * self.n))
         self.per_epoch = max(1, self.n // self.k)
