@@ -34,6 +34,7 @@ import numpy as np
 import trimesh
 
 from csglab.data import NYU_CAMERA, Camera, RGBDFrame, cache_dir, save_frame
+from csglab.mesh import difference, union
 
 __all__ = [
     "STREAMS",
@@ -122,10 +123,6 @@ def _box(lo: tuple[float, float, float], hi: tuple[float, float, float]) -> trim
     return m
 
 
-def _union(parts: list[trimesh.Trimesh]) -> trimesh.Trimesh:
-    return trimesh.boolean.union(parts, engine="manifold")
-
-
 def _table(w: float, d: float, h: float, top: float = 0.04, leg: float = 0.05) -> trimesh.Trimesh:
     """Table top on four square legs; footprint centred at the origin, feet at z = 0."""
     parts = [_box((-w / 2, -d / 2, h - top), (w / 2, d / 2, h))]
@@ -133,7 +130,7 @@ def _table(w: float, d: float, h: float, top: float = 0.04, leg: float = 0.05) -
         for sy in (-1, 1):
             x, y = sx * (w / 2 - leg), sy * (d / 2 - leg)
             parts.append(_box((x - leg / 2, y - leg / 2, 0), (x + leg / 2, y + leg / 2, h - top / 2)))
-    return _union(parts)
+    return union(*parts)
 
 
 def _chair(w: float, seat_h: float, back_h: float, leg: float = 0.04) -> trimesh.Trimesh:
@@ -145,7 +142,7 @@ def _chair(w: float, seat_h: float, back_h: float, leg: float = 0.04) -> trimesh
             x, y = sx * (w / 2 - leg), sy * (w / 2 - leg)
             parts.append(_box((x - leg / 2, y - leg / 2, 0), (x + leg / 2, y + leg / 2, seat_h - t / 2)))
     parts.append(_box((-w / 2, w / 2 - t, seat_h - t / 2), (w / 2, w / 2, back_h)))
-    return _union(parts)
+    return union(*parts)
 
 
 def _shelf(w: float, d: float, h: float, n: int, t: float = 0.025) -> trimesh.Trimesh:
@@ -156,14 +153,14 @@ def _shelf(w: float, d: float, h: float, n: int, t: float = 0.025) -> trimesh.Tr
     for i in range(n + 1):
         z0 = t + i * (inner_h + t)
         cavities.append(_box((-w / 2 + t, -d / 2 - 0.01, z0), (w / 2 - t, d / 2 - t, z0 + inner_h)))
-    return trimesh.boolean.difference([outer, *cavities], engine="manifold")
+    return difference(outer, *cavities)
 
 
 def _box_with_hole(w: float, d: float, h: float, hole: float) -> trimesh.Trimesh:
     """Box with a square through hole along y (the camera's viewing direction)."""
     outer = _box((-w / 2, -d / 2, 0), (w / 2, d / 2, h))
     cut = _box((-hole / 2, -d, h / 2 - hole / 2), (hole / 2, d, h / 2 + hole / 2))
-    return trimesh.boolean.difference([outer, cut], engine="manifold")
+    return difference(outer, cut)
 
 
 def _cylinder(r: float, h: float) -> trimesh.Trimesh:
@@ -184,7 +181,7 @@ def _cube_minus_cube(s: float) -> trimesh.Trimesh:
     centred on the origin in x, y, resting on z = 0."""
     a = _box((0, 0, 0), (s, s, s))
     b = _box((s / 2, s / 2, s / 2), (1.5 * s, 1.5 * s, 1.5 * s))
-    m = trimesh.boolean.difference([a, b], engine="manifold")
+    m = difference(a, b)
     m.apply_translation((-s / 2, -s / 2, 0))
     return m
 
