@@ -152,7 +152,7 @@ def augment_frame(frame: RGBDFrame, crop: Crop, size: tuple[int, int] | None = N
     stack = torch.from_numpy(np.concatenate(parts, 0).astype(np.float32))
     stack = TF.resized_crop(stack, c.top, c.left, c.height, c.width, list(size),
                             interpolation=v2.InterpolationMode.NEAREST_EXACT)
-    rgb = tv_tensors.Image(torch.from_numpy(frame.rgb).permute(2, 0, 1))
+    rgb = tv_tensors.Image(torch.from_numpy(np.array(frame.rgb)).permute(2, 0, 1))
     rgb = TF.resized_crop(rgb, c.top, c.left, c.height, c.width, list(size),
                           interpolation=v2.InterpolationMode.BILINEAR, antialias=True)
     if c.flip:
