@@ -45,6 +45,7 @@ __all__ = [
     "point_cloud",
     "normalise",
     "gt_normals",
+    "free_space_box",
     "make_samples",
 ]
 
@@ -226,6 +227,21 @@ def gt_normals(frame: RGBDFrame, step: int = 1, max_rel_jump: float = 0.1) -> np
     return np.where(good[..., None], n, 0.0).astype(np.float32)
 
 
+def free_space_box(surface: ArrayT, normalisation: Normalisation, pad: float = 0.05,
+                   near: float = 0.5) -> tuple[ArrayT, ArrayT]:
+    """The box (lo, hi) that free-space samples are drawn in, in normalised units: the bounding box
+    of the normalised ``surface`` points (M, 3) padded by ``pad``, its near side (lowest z) pushed
+    towards the camera to the plane z = ``near``·(nearest observed depth). numpy or torch."""
+    if isinstance(surface, torch.Tensor):
+        lo, hi = surface.amin(0) - pad, surface.amax(0) + pad
+    else:
+        lo, hi = surface.min(0) - pad, surface.max(0) + pad
+    c, s = float(normalisation.center[2]), normalisation.scale
+    z_near = (near * (float(surface[:, 2].min()) / s + c) - c) * s
+    lo[2] = min(float(lo[2]), z_near)
+    return lo, hi
+
+
 def make_samples(
     frame: RGBDFrame,
     epsilon: float = 0.02,
@@ -263,9 +279,7 @@ def make_samples(
 
     # Free-space samples, uniform in the padded normalised bounding box, extended to the near plane.
     rng = np.random.default_rng(seed)
-    lo = surface.min(0) - pad
-    hi = surface.max(0) + pad
-    lo[2] = min(lo[2], (np.float32(near) * pts[:, 2].min() - center[2]) * scale)
+    lo, hi = free_space_box(surface, norm, pad, near)
     q = rng.random((n_free, 3), dtype=np.float32)
     q *= hi - lo
     q += lo

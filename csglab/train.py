@@ -51,6 +51,7 @@ from csglab.sampling import (
     KIND_INSIDE,
     KIND_OUTSIDE,
     Samples,
+    free_space_box,
     make_samples,
     normalise,
     point_cloud,
@@ -226,7 +227,7 @@ def view_samples(pool: ScenePool, view: RGBDFrame, crop: Crop, n_surface: int, n
                  generator: torch.Generator, epsilon: float = 0.02, pad: float = 0.05) -> Samples:
     """`Samples` of the augmented ``view`` = `augment_frame(scene, crop)` from the scene's pool:
     n_surface inside + n_surface outside samples (ε along the ray, as `make_samples`) and n_free
-    free-space samples, in the view's own normalisation (bounding box of its point cloud)."""
+    free-space samples inside the view's `free_space_box`, in the view's own normalisation."""
     cam = pool.camera
     v, u = pool.pixels[:, 0], pool.pixels[:, 1]
     in_surf = ((v >= crop.top) & (v < crop.top + crop.height) & (u >= crop.left)
@@ -242,7 +243,7 @@ def view_samples(pool: ScenePool, view: RGBDFrame, crop: Crop, n_surface: int, n
     surf_m = pool.surface[in_surf] * mirror
     surf = norm.to_normalised(surf_m)
     qn = norm.to_normalised(pool.free * mirror)
-    lo, hi = surf.min(0).values - pad, surf.max(0).values + pad
+    lo, hi = free_space_box(surf, norm, pad)  # the box make_samples draws in, near plane included
     in_free &= ((qn >= lo) & (qn <= hi)).all(1)
     in_free = in_free.nonzero()[:, 0]
     if len(in_surf) == 0 or len(in_free) == 0:

@@ -120,7 +120,10 @@ def test_view_samples_match_make_samples_on_the_view(room, crop: Crop) -> None:
     # inside / outside samples sit ε behind / in front of the surface along the ray
     n = 256
     assert torch.allclose((s.points[:n] - s.points[n:2 * n]).norm(dim=1), torch.full((n,), 0.04), atol=1e-5)
-    assert float(s.points.abs().max()) < 0.6
+    assert float(s.points.abs().max()) < 1.0
+    # like make_samples, the free-space box reaches towards the camera (in front of every surface point)
+    free_z = s.points[s.kind == KIND_FREE][:, 2]
+    assert int((free_z < s.surface[:, 2].min() - 0.05).sum()) > 0
 
 
 def test_config_bad_input() -> None:
