@@ -3,7 +3,7 @@
 `polish` optimises the flat raw parameter vector of `Primitives.from_flat` (so every constraint —
 unit normals, offsets < 0, δ ∈ [50, 300] — holds by construction) with AdamW at lr 0.01: linear
 warm-up over the first 25% of the steps, halved at 50% and again at 75% (`lr_at`). Each step uses a
-fresh random 10% of the samples: the samples are shuffled once per *epoch* of ⌈1/fraction⌉ steps and
+fresh random 10% of the samples: the samples are shuffled once per *epoch* of ⌊1/fraction⌋ steps and
 each step takes the next 10% slice, so every step is a uniform random subset without replacement
 (consecutive steps of one epoch are disjoint) and a full `randperm` of ~1M samples is paid only once
 every 10 steps. Each subset is visited in spatial order (`spatial_order`), which lets the loss kernel

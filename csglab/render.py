@@ -15,12 +15,13 @@ first point with sdf < 0 brackets the surface between it and the previous point,
 (normalised units) for metrics and 0.0001 for beauty renders, in FP32 (it sees artefacts in lower
 precision); we do the same.
 
-Speed: rays are first clipped to the axis-aligned box of the positive polytopes (`csglab.mesh.bounds`;
-negatives only remove material), only unconverged rays are evaluated each iteration, the SDF is
-evaluated under ``torch.no_grad`` in chunks (bounded memory). Outputs, per pixel: z-depth in metres
-(0 where no hit), the unit outward normal in the camera frame (∇sdf at the hit, by autograd), the hit
-mask, the face-label triple (face i, positive j, negative k or NO_NEGATIVE) of `csglab.csg.face_triples`
-(−1 everywhere where no hit), and the number of march steps each ray took.
+Speed: rays are first clipped to bounding spheres of the positive polytopes (`bounding_spheres`, from
+the exact polytope vertices; negatives only remove material), only unconverged rays are evaluated each
+iteration, the SDF is evaluated under ``torch.no_grad`` in chunks (bounded memory). Outputs, per pixel:
+z-depth in metres (0 where no hit), the unit outward normal in the camera frame (∇sdf at the hit,
+analytic: the softmax of the active primitive's halfspaces), the hit mask, the face-label triple (face
+i, positive j, negative k or NO_NEGATIVE) of `csglab.csg.face_triples` (−1 everywhere where no hit), and
+the number of march steps each ray took.
 """
 
 from __future__ import annotations
@@ -112,7 +113,7 @@ class CSGEvaluator:
 
     def phi_min(self, h: Tensor, hmax: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """min Φ over the positives and over the negatives, with their argmins: (N,) each; the
-        negatives' min is +inf and argmin 0 without negatives."""
+        negatives' min is +inf (and their argmin meaningless) without negatives."""
         n_pts, kp = len(hmax), self.k_pos
         ub = hmax + self.slack  # Φ ≤ max h + log(f)/δ
         m_pos = ub[:, :kp].amin(-1, keepdim=True)
@@ -277,7 +278,7 @@ def render(prims: Primitives, camera: Camera, height: int | None = None, width: 
 
     ``normalisation`` (a `csglab.sampling.Normalisation`, usually ``samples.normalisation``) maps the
     camera's metric frame to the primitives' frame; None means the primitives live in camera-frame
-    metres. ``min_step`` is in the primitives' units. Rays that leave the primitives' bounding box, or
+    metres. ``min_step`` is in the primitives' units. Rays that miss every positive's bounding sphere, or
     take more than ``max_steps`` march steps, miss. Runs on the primitives' device, in FP32. Batched
     primitives render one set at a time and stack the results along the leading axes.
     """
