@@ -35,7 +35,7 @@ import torch
 from torch import Tensor
 
 from csglab import _cscan
-from csglab.primitives import SIGMA, Primitives, check_points
+from csglab.primitives import SIGMA, Primitives, check_points, face_bias
 
 TERMS = ("sample", "surface", "overlap", "unique", "guidance", "localisation", "manhattan")
 """Names of the loss terms, in the order `loss_terms` returns them (then ``"total"``)."""
@@ -106,11 +106,6 @@ class _Precomputed(torch.autograd.Function):
     def backward(ctx, grad):  # noqa: D102
         g_normals, g_bias, g_delta = ctx.saved_tensors
         return None, None, None, None, grad * g_normals, grad * g_bias, grad * g_delta
-
-
-def _bias(normals: Tensor, offsets: Tensor, center: Tensor) -> Tensor:
-    """b_i = d_i − n_i·c, so h_i(x) = n_i·x + b_i."""
-    return offsets - (normals * center[..., None, :]).sum(-1)
 
 
 EXP_FLOOR = -80.0
@@ -209,8 +204,8 @@ def scan(prims: Primitives, points: Tensor, labels: Tensor, free: Tensor, weight
         raise ValueError("scan() takes one primitive set; loss_terms() handles batches")
     with torch.no_grad():
         p = prims.detach()
-        args = (points, labels, free, p.normals, _bias(p.normals, p.offsets, p.center), p.sharpness, p.center,
-                p.k_pos, float(w.sigma), w.guidance_k, float(w.tau))
+        args = (points, labels, free, p.normals, face_bias(p.normals, p.offsets, p.center), p.sharpness,
+                p.center, p.k_pos, float(w.sigma), w.guidance_k, float(w.tau))
         use_c = backend == "c" or (backend == "auto" and points.device.type == "cpu"
                                    and _cscan.load() is not None)
         if backend not in ("auto", "c", "torch"):
@@ -231,7 +226,7 @@ def _set_terms(normals: Tensor, offsets: Tensor, center: Tensor, delta: Tensor, 
                x: Tensor, y: Tensor, free: Tensor, sc: Scan, w: LossWeights) -> dict[str, Tensor]:
     """All terms for one primitive set (differentiable in its parameters), from its scan."""
     k = center.shape[0]
-    bias = _bias(normals, offsets, center)
+    bias = face_bias(normals, offsets, center)
     n = x.shape[0]
 
     parts = {t: [] for t in TERMS[2:]}

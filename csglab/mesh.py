@@ -38,17 +38,22 @@ def polytope_vertices(normals: np.ndarray, offsets: np.ndarray, center: np.ndarr
     return np.asarray(verts).reshape(-1, 3)
 
 
+def positive_vertices(prims: Primitives) -> list[np.ndarray]:
+    """The exact polytope vertices of each positive primitive (float64, (V_k, 3) each); raises where a
+    positive is unbounded or empty."""
+    pos = prims.positives.detach().to("cpu", torch.float64)
+    verts = [polytope_vertices(n, d, c) for n, d, c in zip(
+        pos.normals.numpy(), pos.offsets.numpy(), pos.center.numpy(), strict=True)]
+    if any(len(v) == 0 for v in verts):
+        raise ValueError("a positive primitive is unbounded or empty: no polytope vertex found")
+    return verts
+
+
 def bounds(prims: Primitives, margin: float = 0.05) -> np.ndarray:
     """An axis-aligned box (2, 3) holding every positive polytope (negatives only remove material),
     padded by ``margin`` of its size."""
     _require_single(prims)
-    pos = prims.positives.detach().to("cpu", torch.float64)
-    verts = np.concatenate([
-        polytope_vertices(n, d, c) for n, d, c in zip(
-            pos.normals.numpy(), pos.offsets.numpy(), pos.center.numpy(), strict=True)
-    ])
-    if len(verts) == 0:
-        raise ValueError("the positive primitives are unbounded or empty: no polytope vertex found")
+    verts = np.concatenate(positive_vertices(prims))
     lo, hi = verts.min(0), verts.max(0)
     pad = margin * (hi - lo).max() + 1e-3
     return np.stack((lo - pad, hi + pad))

@@ -50,7 +50,7 @@ from skimage.measure import marching_cubes
 
 from csglab.csg import max_face_labels
 from csglab.data import RGBDFrame
-from csglab.primitives import Primitives
+from csglab.primitives import Primitives, face_bias
 from csglab.render import CSGEvaluator, Rendering, bounding_spheres, render
 from csglab.sampling import Normalisation, backproject, gt_normals
 
@@ -223,7 +223,7 @@ def neg_per_pos(prims: Primitives, min_radius: float = 1e-6) -> float:
         return 0.0
     p = prims.detach().to("cpu", torch.float64)
     normals = p.normals.numpy()
-    bias = (p.offsets - (p.normals * p.center[:, None, :]).sum(-1)).numpy()
+    bias = face_bias(p.normals, p.offsets, p.center).numpy()
     # Bounding spheres (of every primitive, as positives) rule out far pairs without an LP.
     centres, radii = (t.numpy() for t in bounding_spheres(p._replace(k_neg=0)))
     touches = 0

@@ -430,13 +430,18 @@ class Primitives:
         return indicator(self.phi(points), sigma)
 
 
+def face_bias(normals: Tensor, offsets: Tensor, center: Tensor) -> Tensor:
+    """b_i = d_i − n_i·c, so that h_i(x) = n_i·x + b_i: (*batch, K, f)."""
+    return offsets - (normals * center[..., None, :]).sum(-1)
+
+
 def halfspaces(prims: Primitives, points: Tensor) -> Tensor:
     """h_i(x) = n_i·(x − c) + d_i for every point, primitive and face: (*batch, N, K, f).
 
     ``points`` is (N, 3), shared by every set in the batch, or (*batch, N, 3)."""
     points = check_points(points, prims.center)
     n = prims.normals  # (*b, K, f, 3)
-    bias = prims.offsets - (n * prims.center[..., None, :]).sum(-1)  # d_i − n_i·c : (*b, K, f)
+    bias = face_bias(n, prims.offsets, prims.center)  # (*b, K, f)
     k, f = prims.k_total, prims.faces
     flat_n = n.reshape(*n.shape[:-3], k * f, 3)
     h = points @ flat_n.transpose(-1, -2) + bias.reshape(*bias.shape[:-2], 1, k * f)

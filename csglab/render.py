@@ -36,8 +36,8 @@ from torch import Tensor
 
 from csglab.csg import NO_NEGATIVE
 from csglab.data import Camera
-from csglab.mesh import polytope_vertices
-from csglab.primitives import Primitives
+from csglab.mesh import positive_vertices
+from csglab.primitives import Primitives, face_bias
 
 __all__ = ["Rendering", "render", "camera_rays", "CSGEvaluator", "bounding_spheres", "MIN_STEP_METRICS",
            "MIN_STEP_BEAUTY"]
@@ -101,7 +101,7 @@ class CSGEvaluator:
         self.normals = prims.normals  # (K, f, 3)
         # Face-major columns (i·K + k): the max over faces reduces over a middle axis of contiguous rows.
         self.w = prims.normals.permute(2, 1, 0).reshape(3, f * k).contiguous()
-        bias = prims.offsets - (prims.normals * prims.center[:, None, :]).sum(-1)  # (K, f)
+        bias = face_bias(prims.normals, prims.offsets, prims.center)  # (K, f)
         self.b = bias.T.reshape(f * k).contiguous()
         self.delta = prims.sharpness
         self.slack = math.log(f) / prims.sharpness + 1e-5
@@ -186,13 +186,9 @@ def bounding_spheres(prims: Primitives) -> tuple[Tensor, Tensor]:
     """Centres (K+, 3) and radii (K+,) of spheres around the positive polytopes (about their centre c,
     radius = the farthest polytope vertex, `csglab.mesh.polytope_vertices`); the smoothed primitive lies
     inside its polytope, and negatives only remove material, so every hit lies in one of them."""
-    pos = prims.positives.detach().to("cpu", torch.float64)
-    radii = []
-    for n, d, c in zip(pos.normals.numpy(), pos.offsets.numpy(), pos.center.numpy(), strict=True):
-        v = polytope_vertices(n, d, c)
-        if len(v) == 0:
-            raise ValueError("a positive primitive is unbounded or empty: no polytope vertex found")
-        radii.append(np.linalg.norm(v - c, axis=-1).max())
+    centres = prims.positives.center.detach().to("cpu", torch.float64).numpy()
+    radii = [np.linalg.norm(v - c, axis=-1).max()
+             for v, c in zip(positive_vertices(prims), centres, strict=True)]
     return prims.positives.center.detach(), torch.tensor(radii, dtype=torch.float32, device=prims.device)
 
 
