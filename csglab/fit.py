@@ -25,8 +25,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from csglab.losses import TERMS, LossWeights, loss_terms
-from csglab.primitives import Primitives
+from csglab.losses import TERMS, LossWeights, checked_loss_terms
+from csglab.primitives import Primitives, check_points
 
 
 @dataclass
@@ -105,23 +105,28 @@ def spatial_order(points: Tensor, cells: int = 32) -> Tensor:
 
 
 class _Sampler:
-    """Epoch-shuffled random subsets of one sample set (see the module docstring)."""
+    """Epoch-shuffled random subsets of one sample set (see the module docstring).
 
-    def __init__(self, samples, fraction: float, seed: int, device: torch.device):
+    Each epoch's draw is laid out once in step order, so a step's subset is a contiguous slice
+    (no per-step gather); the points are checked (finite, (N, 3)) once, here."""
+
+    def __init__(self, samples, fraction: float, seed: int, device: torch.device,
+                 dtype: torch.dtype = torch.float32):
         if not 0.0 < fraction <= 1.0:
             raise ValueError(f"fraction must be in (0, 1], got {fraction}")
         if len(samples.points) == 0:
             raise ValueError("samples are empty")
+        check_points(samples.points)
         order = spatial_order(samples.points)
-        self.points = samples.points[order].to(device=device, dtype=torch.float32)
-        self.labels = samples.labels[order].to(device=device, dtype=torch.float32)
+        self.points = samples.points[order].to(device=device, dtype=dtype)
+        self.labels = samples.labels[order].to(device=device, dtype=dtype)
         self.kind = samples.kind[order].to(device=device, dtype=torch.int8)  # 0..2: cheaper to gather
         self.n = len(self.points)
         self.k = max(1, round(fraction * self.n))
         self.per_epoch = max(1, self.n // self.k)
         self.gen = torch.Generator().manual_seed(int(seed))
         self.step = 0
-        self.order = None
+        self.epoch: tuple[Tensor, Tensor, Tensor] | None = None
 
     def next(self) -> tuple[Tensor, Tensor, Tensor]:
         j = self.step % self.per_epoch
@@ -129,12 +134,12 @@ class _Sampler:
             # sample i goes to step perm[i] // k of this epoch (disjoint uniform subsets of exactly k);
             # the stable sort by step keeps each subset in spatial order, which lets the loss kernel
             # skip blocks of points far from a primitive
-            slot = torch.randperm(self.n, generator=self.gen) // self.k
-            slot = slot.to(torch.int16 if self.per_epoch < 2 ** 15 else torch.int64)  # a faster sort
-            self.order = torch.sort(slot, stable=True).indices.to(self.points.device)
+            slot = torch.randperm(self.n, generator=self.gen, dtype=torch.int32) // self.k
+            slot = slot.to(torch.int16 if self.per_epoch < 2 ** 15 else torch.int32)  # a faster sort
+            order = torch.sort(slot, stable=True).indices[:self.per_epoch * self.k].to(self.points.device)
+            self.epoch = tuple(t.index_select(0, order) for t in (self.points, self.labels, self.kind))
         self.step += 1
-        idx = self.order[j * self.k:(j + 1) * self.k]
-        return self.points[idx], self.labels[idx], self.kind[idx]
+        return tuple(t[j * self.k:(j + 1) * self.k] for t in self.epoch)
 
 
 def polish(primitives: Primitives, samples, steps: int = 200, lr: float = 0.01, seed: int = 0,
@@ -163,7 +168,7 @@ def polish(primitives: Primitives, samples, steps: int = 200, lr: float = 0.01, 
         for s in many or [samples]:
             check_frame(s, frame)
     dev = primitives.device
-    samplers = [_Sampler(s, fraction, seed, dev) for s in (many or [samples])]
+    samplers = [_Sampler(s, fraction, seed, dev, primitives.center.dtype) for s in (many or [samples])]
     shape = (primitives.k_total, primitives.k_neg, primitives.faces, primitives.mode)
     raw = primitives.to_flat().detach().clone().requires_grad_(True)
     opt = torch.optim.AdamW([raw], lr=lr, weight_decay=weight_decay)
@@ -183,10 +188,10 @@ def polish(primitives: Primitives, samples, steps: int = 200, lr: float = 0.01, 
             prims = Primitives.from_flat(raw, *shape)
             drawn = [s.next() for s in samplers]
             if many is None:
-                terms = loss_terms(prims, *drawn[0], weights=w, backend=backend)
+                terms = checked_loss_terms(prims, *drawn[0], weights=w, backend=backend)
             else:
-                parts = [loss_terms(p, *d, weights=w, backend=backend) for p, d in zip(prims.unbind(), drawn,
-                                                                                         strict=True)]
+                parts = [checked_loss_terms(p, *d, weights=w, backend=backend)
+                         for p, d in zip(prims.unbind(), drawn, strict=True)]
                 terms = {t: torch.stack([q[t] for q in parts]) for t in names}
             values = torch.stack([terms[t].detach() for t in names]).cpu()
             bad = ~torch.isfinite(values)

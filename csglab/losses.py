@@ -282,7 +282,6 @@ def loss_terms(prims: Primitives, points: Tensor, labels: Tensor, kind: Tensor,
     shared by every set, or (B, N, 3) / (B, N) give each set its own samples. ``kind`` 2 marks
     free-space (bbx) samples, 0 / 1 surface samples (`csglab.sampling`). Each returned tensor has
     the batch shape; set b's terms depend only on set b's parameters."""
-    w = weights or LossWeights()
     points = check_points(points, prims.center)
     labels = labels.to(device=prims.device, dtype=prims.center.dtype)
     kind = kind.to(prims.device)
@@ -292,10 +291,19 @@ def loss_terms(prims: Primitives, points: Tensor, labels: Tensor, kind: Tensor,
     if points.shape[:-1] != labels.shape or labels.shape != kind.shape:
         raise ValueError(f"points {tuple(points.shape)}, labels {tuple(labels.shape)} and kind "
                          f"{tuple(kind.shape)} do not match")
-    per_set = points.dim() == 3
-    if per_set and (not batch or points.shape[0] != batch[0]):
+    if points.dim() == 3 and (not batch or points.shape[0] != batch[0]):
         raise ValueError(f"per-set points {tuple(points.shape)} need primitives with batch "
                          f"({points.shape[0]},)")
+    return checked_loss_terms(prims, points, labels, kind, weights, backend)
+
+
+def checked_loss_terms(prims: Primitives, points: Tensor, labels: Tensor, kind: Tensor,
+                       weights: LossWeights | None = None, backend: str = "auto") -> dict[str, Tensor]:
+    """`loss_terms` for inputs already checked, on the primitives' device and dtype (finite points
+    whose shapes match): what `csglab.fit.polish` calls every step, having checked its samples once."""
+    w = weights or LossWeights()
+    batch = prims.batch_shape
+    per_set = points.dim() == 3
     sets = prims.unbind() if batch else [prims]
     out = []
     for b, p in enumerate(sets):

@@ -197,6 +197,18 @@ class Primitives:
         fields.update(kw)
         return Primitives(**fields)
 
+    @classmethod
+    def _trusted(cls, center: Tensor, normals: Tensor, offsets: Tensor, sharpness: Tensor, k_neg: int,
+                 mode: str) -> Primitives:
+        """Build without `__post_init__`'s checks, for tensors valid by construction: `from_flat`'s
+        decoding of a finite vector, and views / detached copies of a checked set (`unbind`,
+        `detach`). The checks cost more than a descent step's own work on small sets."""
+        p = object.__new__(cls)
+        for name, value in (("center", center), ("normals", normals), ("offsets", offsets),
+                            ("sharpness", sharpness), ("k_neg", k_neg), ("mode", mode)):
+            object.__setattr__(p, name, value)
+        return p
+
     def _map(self, fn) -> Primitives:
         return self._replace(center=fn(self.center), normals=fn(self.normals),
                              offsets=fn(self.offsets), sharpness=fn(self.sharpness))
@@ -206,7 +218,8 @@ class Primitives:
         return self._map(lambda t: t.to(*args, **kwargs))
 
     def detach(self) -> Primitives:
-        return self._map(Tensor.detach)
+        return Primitives._trusted(self.center.detach(), self.normals.detach(), self.offsets.detach(),
+                                   self.sharpness.detach(), self.k_neg, self.mode)
 
     def _index(self, idx: Tensor, k_neg: int) -> Primitives:
         return self._replace(center=self.center[..., idx, :], normals=self.normals[..., idx, :, :],
@@ -250,7 +263,7 @@ class Primitives:
         """Split the leading batch dimension into a list of primitive sets."""
         if not self.batch_shape:
             raise ValueError("unbind(): these primitives have no batch dimension")
-        return [self._replace(center=c, normals=n, offsets=o, sharpness=s) for c, n, o, s in zip(
+        return [Primitives._trusted(c, n, o, s, self.k_neg, self.mode) for c, n, o, s in zip(
             self.center, self.normals, self.offsets, self.sharpness, strict=True)]
 
     # ---- constructors ------------------------------------------------------------------------
@@ -341,7 +354,7 @@ class Primitives:
             n = torch.cat((n, -n), dim=-2)
         offsets = -OFFSET_MAX * torch.sigmoid(v[..., 3 + 2 * m:3 + 2 * m + faces])
         delta = SHARPNESS_MIN + (SHARPNESS_MAX - SHARPNESS_MIN) * torch.sigmoid(v[..., -1])
-        return cls(center, n, offsets, delta, k_neg, mode)
+        return cls._trusted(center, n, offsets, delta, k_neg, mode)  # valid by construction
 
     def to_flat(self) -> Tensor:
         """The inverse of `from_flat` (θ ∈ [0, π], φ ∈ (−π, π]). Raises where a parameter lies
