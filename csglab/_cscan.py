@@ -1,4 +1,5 @@
-"""A fused C kernel for the no-grad "scan" of `csglab.losses` (CPU only, optional).
+"""A fused C kernel for the no-grad "scan" of `csglab.losses` (CPU only, optional), and the
+epoch draw of `csglab.fit`'s sampler (`epoch`).
 
 For every point x and primitive k it evaluates h_i = n_i·x + b_i (b_i = d_i − n_i·c),
 Φ_k = m + log Σ_i exp(δ_k (h_i − m)) / δ_k (m = max_i h_i) and C_k = 1 / (1 + exp(σ Φ_k)),
@@ -284,6 +285,45 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
     }
     return failed ? -2 : 0;
 }
+
+/* One epoch of the polishing sampler (csglab.fit): deal each of n points into subset
+   s = floor(u / fraction) for u uniform in [0, 1) (a point with s >= steps sits this epoch out),
+   so the `steps` subsets are disjoint and each is a uniform random subset taking every point with
+   probability `fraction`; then write subset 0, 1, ... one after another, each in the input order
+   (a stable counting sort), and their bounds in start[0..steps]. u comes from a counter-based
+   splitmix64 of (seed, i). `slot` is scratch for n int32. */
+int csg_epoch(int64_t n, int64_t steps, double fraction, uint64_t seed, const float *pts,
+              const float *lab, const int8_t *kind, int32_t *slot, int64_t *start, float *opts,
+              float *olab, int8_t *okind) {
+    if (steps < 1 || !(fraction > 0.0) || steps * fraction > 1.0 + 1e-9) return -1;
+    int64_t *pos = calloc(steps + 1, sizeof(int64_t));
+    if (!pos) return -2;
+    double inv = 1.0 / fraction;
+    for (int64_t i = 0; i < n; i++) {
+        uint64_t z = seed + (uint64_t)(i + 1) * 0x9E3779B97F4A7C15ull;
+        z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
+        z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
+        z ^= z >> 31;
+        int64_t s = (int64_t)((double)(z >> 11) * 0x1.0p-53 * inv);
+        s = s < steps ? s : steps;
+        slot[i] = (int32_t)s;
+        pos[s]++;
+    }
+    for (int64_t s = 0, total = 0; s <= steps; s++) {
+        int64_t c = pos[s];
+        start[s] = pos[s] = total;
+        total += c;
+    }
+    for (int64_t i = 0; i < n; i++) {
+        int32_t s = slot[i];
+        if (s == steps) continue;
+        int64_t o = pos[s]++;
+        opts[3 * o] = pts[3 * i]; opts[3 * o + 1] = pts[3 * i + 1]; opts[3 * o + 2] = pts[3 * i + 2];
+        olab[o] = lab[i]; okind[o] = kind[i];
+    }
+    free(pos);
+    return 0;
+}
 """
 
 _LIB: ctypes.CDLL | None | bool = False  # False: not tried yet
@@ -326,6 +366,7 @@ def load() -> ctypes.CDLL | None:
             _build(path)
         lib = ctypes.CDLL(str(path))
         lib.csg_scan.restype = ctypes.c_int
+        lib.csg_epoch.restype = ctypes.c_int
         _LIB = lib
     except (OSError, subprocess.SubprocessError):
         _LIB = None
@@ -367,3 +408,25 @@ def scan(points: torch.Tensor, labels: torch.Tensor, free: torch.Tensor, normals
         raise MemoryError("the C scan kernel could not allocate its work buffers")
     out["values"], out["grads"] = out["values"].sum(0), out["grads"].sum(0)
     return out
+
+
+def epoch(points: torch.Tensor, labels: torch.Tensor, kind: torch.Tensor, steps: int, fraction: float,
+          seed: int, out: dict[str, torch.Tensor]) -> torch.Tensor:
+    """One epoch of `csglab.fit`'s sampler by the kernel (``csg_epoch``): deal the points (N, 3)
+    float32, labels (N,) float32 and kind (N,) int8 into ``steps`` disjoint uniformly random subsets
+    (each point in subset s with probability ``fraction``, in none with 1 − steps·fraction), laid out
+    one after the other in ``out["points"]``, ``out["labels"]``, ``out["kind"]`` (buffers of N, reused
+    from epoch to epoch; ``out["slot"]`` N int32 scratch), each subset in the input order. Returns the
+    subsets' bounds (steps + 1,). ``seed`` < 2^63."""
+    lib = load()
+    assert lib is not None
+    start = torch.empty(steps + 1, dtype=torch.int64)
+    rc = lib.csg_epoch(ctypes.c_int64(points.shape[0]), ctypes.c_int64(steps), ctypes.c_double(fraction),
+                       ctypes.c_uint64(seed), *(_ptr(t.contiguous()) for t in (points, labels, kind)),
+                       _ptr(out["slot"]), _ptr(start), _ptr(out["points"]), _ptr(out["labels"]),
+                       _ptr(out["kind"]))
+    if rc == -1:
+        raise ValueError(f"csg_epoch: {steps} subsets of a fraction {fraction} do not fit")
+    if rc != 0:
+        raise MemoryError("csg_epoch could not allocate its work buffers")
+    return start

@@ -3,11 +3,13 @@
 `polish` optimises the flat raw parameter vector of `Primitives.from_flat` (so every constraint —
 unit normals, offsets < 0, δ ∈ [50, 300] — holds by construction) with AdamW at lr 0.01: linear
 warm-up over the first 25% of the steps, halved at 50% and again at 75% (`lr_at`). Each step uses a
-fresh random 10% of the samples: the samples are shuffled once per *epoch* of ⌊1/fraction⌋ steps and
-each step takes the next 10% slice, so every step is a uniform random subset without replacement
-(consecutive steps of one epoch are disjoint) and a full `randperm` of ~1M samples is paid only once
-every 10 steps. Each subset is visited in spatial order (`spatial_order`), which lets the loss kernel
-skip whole blocks of points that are far from a primitive. Deterministic per ``seed``.
+fresh random 10% of the samples: once per *epoch* of ⌊1/fraction⌋ steps each sample is dealt to
+step ⌊u/fraction⌋ of the epoch (u uniform; none if that is past the epoch), so each step's subset
+takes every sample with probability 10% (its size varies by ~√(0.1·N)), the subsets of an epoch
+are disjoint, and each is laid out as one contiguous slice (`csglab._cscan.epoch` on CPU, a sort
+elsewhere). Each subset is visited in spatial order (`spatial_order`), which lets the loss kernel
+skip whole blocks of points that are far from a primitive. Deterministic per ``seed`` (the CPU
+kernel and the torch draw differ in their random streams).
 
 Batched: primitives with batch shape (B,) are B independent sets (an ensemble on one frame, or B
 frames with a list of B `Samples`); their losses are summed, so each set follows exactly the path
@@ -25,6 +27,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from csglab import _cscan
 from csglab.losses import TERMS, LossWeights, checked_loss_terms
 from csglab.primitives import Primitives, check_points
 
@@ -105,10 +108,10 @@ def spatial_order(points: Tensor, cells: int = 32) -> Tensor:
 
 
 class _Sampler:
-    """Epoch-shuffled random subsets of one sample set (see the module docstring).
+    """Epoch-dealt random subsets of one sample set (see the module docstring).
 
-    Each epoch's draw is laid out once in step order, so a step's subset is a contiguous slice
-    (no per-step gather); the points are checked (finite, (N, 3)) once, here."""
+    Each epoch's subsets are laid out once, one after the other, so a step's subset is a
+    contiguous slice (no per-step gather); the points are checked (finite, (N, 3)) once, here."""
 
     def __init__(self, samples, fraction: float, seed: int, device: torch.device,
                  dtype: torch.dtype = torch.float32):
@@ -120,26 +123,45 @@ class _Sampler:
         order = spatial_order(samples.points)
         self.points = samples.points[order].to(device=device, dtype=dtype)
         self.labels = samples.labels[order].to(device=device, dtype=dtype)
-        self.kind = samples.kind[order].to(device=device, dtype=torch.int8)  # 0..2: cheaper to gather
+        self.kind = samples.kind[order].to(device=device, dtype=torch.int8)  # 0..2: cheaper to move
         self.n = len(self.points)
-        self.k = max(1, round(fraction * self.n))
-        self.per_epoch = max(1, self.n // self.k)
+        self.fraction = float(fraction)
+        self.per_epoch = max(1, math.floor(1.0 / fraction + 1e-9))
         self.gen = torch.Generator().manual_seed(int(seed))
         self.step = 0
-        self.epoch: tuple[Tensor, Tensor, Tensor] | None = None
+        self.kernel = device.type == "cpu" and dtype == torch.float32 and _cscan.load() is not None
+        self.buffers = ({"points": torch.empty_like(self.points), "labels": torch.empty_like(self.labels),
+                         "kind": torch.empty_like(self.kind), "slot": torch.empty(self.n, dtype=torch.int32)}
+                        if self.kernel else None)
+        self.epoch: tuple[Tensor, Tensor, Tensor] = (self.points, self.labels, self.kind)
+        self.start: list[int] = []
+
+    def _deal(self) -> None:
+        """Deal this epoch's subsets: sample i goes to step ⌊u_i / fraction⌋ (none if ≥ per_epoch)."""
+        if self.kernel:
+            seed = int(torch.randint(2 ** 62, (1,), generator=self.gen))
+            start = _cscan.epoch(self.points, self.labels, self.kind, self.per_epoch, self.fraction, seed,
+                                 self.buffers)
+            self.epoch = (self.buffers["points"], self.buffers["labels"], self.buffers["kind"])
+        else:
+            u = torch.rand(self.n, generator=self.gen, dtype=torch.float64)
+            slot = (u / self.fraction).floor().clamp_(max=self.per_epoch).to(torch.int16)
+            order = torch.sort(slot, stable=True).indices.to(self.points.device)  # keeps spatial order
+            self.epoch = tuple(t.index_select(0, order) for t in (self.points, self.labels, self.kind))
+            start = torch.cat((torch.zeros(1, dtype=torch.int64),
+                               torch.bincount(slot.long(), minlength=self.per_epoch + 1).cumsum(0)))
+        self.start = start[:self.per_epoch + 1].tolist()
 
     def next(self) -> tuple[Tensor, Tensor, Tensor]:
         j = self.step % self.per_epoch
         if j == 0:
-            # sample i goes to step perm[i] // k of this epoch (disjoint uniform subsets of exactly k);
-            # the stable sort by step keeps each subset in spatial order, which lets the loss kernel
-            # skip blocks of points far from a primitive
-            slot = torch.randperm(self.n, generator=self.gen, dtype=torch.int32) // self.k
-            slot = slot.to(torch.int16 if self.per_epoch < 2 ** 15 else torch.int32)  # a faster sort
-            order = torch.sort(slot, stable=True).indices[:self.per_epoch * self.k].to(self.points.device)
-            self.epoch = tuple(t.index_select(0, order) for t in (self.points, self.labels, self.kind))
+            self._deal()
         self.step += 1
-        return tuple(t[j * self.k:(j + 1) * self.k] for t in self.epoch)
+        lo, hi = self.start[j], self.start[j + 1]
+        if hi == lo:  # an empty draw (only with very few samples): one random sample instead
+            i = torch.randint(self.n, (1,), generator=self.gen).to(self.points.device)
+            return tuple(t.index_select(0, i) for t in (self.points, self.labels, self.kind))
+        return tuple(t[lo:hi] for t in self.epoch)
 
 
 def polish(primitives: Primitives, samples, steps: int = 200, lr: float = 0.01, seed: int = 0,

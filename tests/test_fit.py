@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from csglab.fit import check_frame, lr_at, polish, random_start
+from csglab import _cscan
+from csglab.fit import _Sampler, check_frame, lr_at, polish, random_start
 from csglab.primitives import Primitives
 
 
@@ -105,3 +106,46 @@ def test_check_frame():
     check_frame(S2(cam, (24, 32)), F(cam, 24, 32))
     with pytest.raises(ValueError, match="another frame"):
         check_frame(S2(Camera(90, 100, 16, 12, 32, 24), (24, 32)), F(cam, 24, 32))
+
+
+@pytest.mark.parametrize("kernel", [True, False])
+def test_sampler_deals_disjoint_uniform_subsets_in_spatial_order(kernel, monkeypatch):
+    if kernel and _cscan.load() is None:
+        pytest.skip("no C kernel here")
+    if not kernel:
+        monkeypatch.setattr(_cscan, "load", lambda: None)
+    n = 103
+    s = _ball(n, seed=3)
+    s.labels = torch.arange(n, dtype=torch.float32)  # labels carry each sample's identity
+    sampler = _Sampler(s, 0.3, seed=5, device=torch.device("cpu"))
+    assert sampler.per_epoch == 3 and sampler.kernel == kernel
+    rank = torch.empty(n, dtype=torch.long)
+    rank[sampler.labels.long()] = torch.arange(n)  # position in the spatial order
+    hits, sizes = torch.zeros(n), []
+    for _epoch in range(400):
+        seen = []
+        for _ in range(sampler.per_epoch):
+            x, y, kind = sampler.next()
+            ids = y.long()
+            assert x.shape == (len(ids), 3) and kind.shape == ids.shape
+            assert torch.equal(x, s.points[ids]) and bool((kind == 2).all())
+            assert bool((rank[ids].diff() > 0).all())  # spatial order kept
+            seen.append(ids)
+            sizes.append(len(ids))
+        ids = torch.cat(seen)
+        assert len(ids.unique()) == len(ids)  # disjoint within the epoch
+        hits[ids] += 1
+    # each step takes a sample with probability 0.3: 1200 steps, so 360 ± 16 (sd) hits per sample
+    assert float((hits - 360).abs().max()) < 80
+    assert abs(np.mean(sizes) - 0.3 * n) < 1.0 and min(sizes) > 0
+    first = _Sampler(s, 0.3, seed=5, device=torch.device("cpu")).next()[1]
+    assert torch.equal(_Sampler(s, 0.3, seed=5, device=torch.device("cpu")).next()[1], first)  # per seed
+    assert not torch.equal(_Sampler(s, 0.3, seed=6, device=torch.device("cpu")).next()[1], first)
+
+
+def test_sampler_never_draws_an_empty_step():
+    s = _ball(3, seed=0)
+    sampler = _Sampler(s, 0.1, seed=0, device=torch.device("cpu"))
+    for _ in range(40):
+        x, y, kind = sampler.next()
+        assert len(x) >= 1 and bool(torch.isfinite(x).all())
