@@ -125,13 +125,23 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
             if (failed) continue;
             int base = blk * LANES;
             int nl = n - base < LANES ? n - base : LANES;
+            float lox = FLT_MAX, loy = FLT_MAX, loz = FLT_MAX, hix = -FLT_MAX, hiy = -FLT_MAX, hiz = -FLT_MAX;
+            int guide_pos = 0, guide_neg = 0;
             for (int l = 0; l < LANES; l++) {
                 int p = base + (l < nl ? l : 0);
                 x[l] = pts[3 * p]; y[l] = pts[3 * p + 1]; z[l] = pts[3 * p + 2];
                 bp[l] = FLT_MAX; bn[l] = FLT_MAX; sp[l] = 0.f; sn[l] = 0.f; ap[l] = 0; an[l] = kpos;
                 /* padding lanes (l >= nl) never guide */
                 gp[l] = l < nl && lab[p] > 0.5f; gn[l] = l < nl && lab[p] <= 0.5f;
+                guide_pos |= gp[l] > 0.5f; guide_neg |= gn[l] > 0.5f;
+                lox = x[l] < lox ? x[l] : lox; hix = x[l] > hix ? x[l] : hix;
+                loy = y[l] < loy ? y[l] : loy; hiy = y[l] > hiy ? y[l] : hiy;
+                loz = z[l] < loz ? z[l] : loz; hiz = z[l] > hiz ? z[l] : hiz;
             }
+            /* the block's bounding sphere: centre (bx, by, bz), radius rb */
+            float bx = 0.5f * (lox + hix), by = 0.5f * (loy + hiy), bz = 0.5f * (loz + hiz);
+            float rb = 0.5f * sqrtf((hix - lox) * (hix - lox) + (hiy - loy) * (hiy - loy)
+                                    + (hiz - loz) * (hiz - loz)) * 1.0001f + 1e-6f;
             /* pass 1: every primitive; keep arg-min phi, sum C, guidance, nearest */
             for (int k = 0; k < K; k++) {
                 float dk = delta[k], inv = 1.0f / dk;
@@ -139,6 +149,38 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
                 float (*w)[LANES] = (float (*)[LANES])(W + (int64_t)k * F * LANES);
                 float *phi = PHI + k * LANES, *c = CK + k * LANES, *dc = DC + k * LANES;
                 const float *nk = nrm + (int64_t)k * F * 3, *bk = bias + (int64_t)k * F;
+                float *kv = tv + (int64_t)k * G; int32_t *kix = ti + (int64_t)k * G;
+                float worst = kv[0];
+                float cx = ctr[3 * k], cy = ctr[3 * k + 1], cz = ctr[3 * k + 2];
+                int pos = k < kpos;
+                float *bb = pos ? bp : bn, *ss = pos ? sp : sn;
+                int32_t *aa = pos ? ap : an;
+                /* Far block by its bounding sphere: h_i is |n_i|-Lipschitz, so on the whole block
+                   m(x) >= mb = max_i h_i(b) - |n|max rb. Where sigma*mb > 20 the block is far (see
+                   below); if moreover no guide point can enter the top-G (mb >= worst) nor come nearer
+                   the centre than the nearest so far, nothing of k is evaluated on it: phi = mb (it
+                   only ranks primitives that are all far), C = dC = 0 (nothing is added to S). */
+                float mb = -FLT_MAX, nmax = 0.f;
+                for (int i = 0; i < F; i++) {
+                    float hb = nk[3 * i] * bx + nk[3 * i + 1] * by + nk[3 * i + 2] * bz + bk[i];
+                    float nn = nk[3 * i] * nk[3 * i] + nk[3 * i + 1] * nk[3 * i + 1]
+                               + nk[3 * i + 2] * nk[3 * i + 2];
+                    mb = hb > mb ? hb : mb; nmax = nn > nmax ? nn : nmax;
+                }
+                mb -= sqrtf(nmax) * rb;
+                if (sigma * mb > 20.f) {
+                    float dcb = sqrtf((bx - cx) * (bx - cx) + (by - cy) * (by - cy)
+                                      + (bz - cz) * (bz - cz)) - rb;
+                    if (!(pos ? guide_pos : guide_neg) || (mb >= worst && dcb > 0.f && dcb * dcb >= lv[k])) {
+                        #pragma omp simd
+                        for (int l = 0; l < LANES; l++) {
+                            int better = mb < bb[l];
+                            bb[l] = better ? mb : bb[l]; aa[l] = better ? k : aa[l];
+                            phi[l] = mb; c[l] = 0.f; dc[l] = 0.f;
+                        }
+                        continue;
+                    }
+                }
                 for (int i = 0; i < F; i++) {
                     float a = nk[3 * i], b = nk[3 * i + 1], e = nk[3 * i + 2], o = bk[i];
                     #pragma omp simd
@@ -150,8 +192,6 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
                     #pragma omp simd
                     for (int l = 0; l < LANES; l++) m[l] = h[i][l] > m[l] ? h[i][l] : m[l];
                 }
-                float *kv = tv + (int64_t)k * G; int32_t *kix = ti + (int64_t)k * G;
-                float worst = kv[0];
                 /* Far block: phi >= m, so where sigma*m > 20 on every lane C_k <= e^-20 = 2e-9 and
                    dC/dphi <= sigma*2e-9: skip the exponentials, with C = dC = 0 and phi = m (a lower
                    bound, used only to rank primitives that are all as far). No guide lane can enter
@@ -187,9 +227,6 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
                     for (int l = 0; l < LANES; l++) w[i][l] *= s[l];  /* softmax_i(delta h) */
                 }
                 }
-                int pos = k < kpos;
-                float *bb = pos ? bp : bn, *ss = pos ? sp : sn;
-                int32_t *aa = pos ? ap : an;
                 const float *gm = pos ? gp : gn;  /* 1 where a point guides this set */
                 #pragma omp simd
                 for (int l = 0; l < LANES; l++) {
@@ -197,7 +234,7 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
                     bb[l] = better ? phi[l] : bb[l]; aa[l] = better ? k : aa[l]; ss[l] += c[l];
                 }
                 /* guidance: the G smallest phi_k over guide points; rarely anything to insert. */
-                float lo = FLT_MAX, cx = ctr[3 * k], cy = ctr[3 * k + 1], cz = ctr[3 * k + 2];
+                float lo = FLT_MAX;
                 int any = 0;
                 #pragma omp simd reduction(|:any) reduction(min:lo)
                 for (int l = 0; l < LANES; l++) {

@@ -94,16 +94,25 @@ def _as_list(samples, batch: tuple[int, ...]) -> list | None:
     return None
 
 
-def spatial_order(points: Tensor, cells: int = 32) -> Tensor:
-    """A permutation putting ``points`` (N, 3) in raster order of a cells³ grid over their bounding
-    box, so that consecutive points lie close together (the order is otherwise irrelevant: every
-    loss is a sum over points)."""
+def _spread_bits(v: Tensor) -> Tensor:
+    """Put bit i of each 10-bit integer at bit 3i (for Morton codes)."""
+    v = v & 0x3FF
+    v = (v | (v << 16)) & 0x030000FF
+    v = (v | (v << 8)) & 0x0300F00F
+    v = (v | (v << 4)) & 0x030C30C3
+    return (v | (v << 2)) & 0x09249249
+
+
+def spatial_order(points: Tensor, bits: int = 10) -> Tensor:
+    """A permutation putting ``points`` (N, 3) in Morton (Z-curve) order of a 2^bits-per-side grid
+    over their bounding box, so that any run of consecutive points is spatially compact (the order
+    is otherwise irrelevant: every loss is a sum over points). ``bits`` ≤ 10."""
+    if not 1 <= bits <= 10:
+        raise ValueError(f"bits must be in 1..10, got {bits}")
     p = points.detach().float().cpu()
     lo, hi = p.amin(0), p.amax(0)
-    q = ((p - lo) / (hi - lo).clamp_min(1e-12) * cells).long().clamp_(0, cells - 1)
-    key = (q[:, 0] * cells + q[:, 1]) * cells + q[:, 2]
-    if cells ** 3 <= 2 ** 15:
-        key = key.to(torch.int16)  # the default 32³ keys fit, and sort much faster
+    q = ((p - lo) / (hi - lo).clamp_min(1e-12) * 2 ** bits).long().clamp_(0, 2 ** bits - 1)
+    key = (_spread_bits(q[:, 0]) << 2) | (_spread_bits(q[:, 1]) << 1) | _spread_bits(q[:, 2])
     return torch.argsort(key, stable=True)
 
 

@@ -46,8 +46,10 @@ def test_fast_matches_reference_values_and_gradients(backend, shape):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_far_blocks_skipped_exactly(backend):
-    """Spatially ordered points over a wide box, small primitives: most 16-point blocks are far from
-    most primitives, which the C kernel skips (C ≤ e^-20); values and gradients still match."""
+    """Spatially ordered points over a wide box, small primitives: most blocks of points are far from
+    most primitives, which the C kernel skips (C ≤ e^-20), most of them by the block's bounding sphere
+    alone (3748 of the 6000 points change winner when such skipped pairs stop competing); values and
+    gradients still match."""
     from csglab.fit import spatial_order
 
     p = Primitives.random(10, 3, 6, seed=4, size=(0.05, 0.12))
