@@ -70,9 +70,11 @@ def throughput(batch: int, steps: int, warmup: int, repeats: int, size: tuple[in
             "images_per_second_median": statistics.median(r["images_per_second"] for r in runs), "runs": runs}
 
 
-def compare(minutes: float, out: str, batch: int, n_free: int, rooms: int | None, lr: float) -> dict:
+def compare(minutes: float, out: str, batch: int, n_free: int, rooms: int | None, lr: float, seed: int,
+            template_steps: int) -> dict:
     cfg = TrainConfig(k_total=12, k_neg=4, scenes=256, size=(120, 160), steps=1_000_000, batch=batch,
-                      minutes=minutes, val_every=100, checkpoint_every=1_000_000, lr=lr)
+                      minutes=minutes, val_every=100, checkpoint_every=1_000_000, lr=lr, seed=seed,
+                      template_steps=template_steps)
     r = train(cfg, out, force=True, progress=True)
     names = [n for n in data.list_samples() if n.startswith("room_")][:rooms]
     rows = []
@@ -91,7 +93,7 @@ def compare(minutes: float, out: str, batch: int, n_free: int, rooms: int | None
     wins = sum(row["network_50"] < row["random_200"] for row in rows)
     return {"benchmark": "network_vs_random_start", "train_minutes": r.seconds / 60,
             "train_steps": r.steps_done, "train_images_per_second": r.images_per_second, "batch": batch,
-            "lr": lr,
+            "lr": lr, "seed": seed, "template_steps": template_steps,
             "scenes": 256, "size": [120, 160], "eval_rooms": len(rows), "eval_size": [120, 160],
             "n_free": n_free, "mean_absrel": mean,
             "network50_beats_random200": mean["network_50"] < mean["random_200"],
@@ -109,10 +111,14 @@ def main() -> None:
     p.add_argument("--n-free", type=int, default=100_000)
     p.add_argument("--rooms", type=int, default=None, help="evaluate on the first N rooms only")
     p.add_argument("--lr", type=float, default=2e-4, help="--compare: AdamW learning rate")
+    p.add_argument("--seed", type=int, default=0, help="--compare: training seed")
+    p.add_argument("--template-steps", type=int, default=TrainConfig.template_steps,
+                   help="--compare: descent steps of the network's template start (0: a random spread)")
     p.add_argument("--out", default="/tmp/csglab_bench_train")
     a = p.parse_args()
     if a.compare:
-        print(json.dumps(compare(a.minutes, a.out, a.batch, a.n_free, a.rooms, a.lr), indent=2))
+        result = compare(a.minutes, a.out, a.batch, a.n_free, a.rooms, a.lr, a.seed, a.template_steps)
+        print(json.dumps(result, indent=2))
     else:
         print(json.dumps(throughput(a.batch, a.steps, a.warmup, a.repeats, (120, 160)), indent=2))
 

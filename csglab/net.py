@@ -14,7 +14,8 @@ in the flat layout's decoding, so any network output is a valid primitive set. O
 
 The last layer starts from a random primitive spread: its bias is ``Primitives.random(...).to_flat()``
 and its weights are scaled down (``head_gain``), so an untrained network already predicts K boxes
-spread over the normalised unit cube, and training moves them from there.
+spread over the normalised unit cube, and training moves them from there. `set_start` replaces that
+spread by any primitive set: `csglab.train` uses a descent fit of one training room (a *template*).
 
 Input: RGB normalised with the ImageNet statistics, depth in the frame's normalised units
 (the same `csglab.sampling.Normalisation` as the samples): D = 2·(z − c_z)·s ∈ [−1, 1], invalid
@@ -39,7 +40,7 @@ from torch import Tensor, nn
 
 from csglab.atomic import atomic_path
 from csglab.data import RGBDFrame
-from csglab.primitives import Primitives, default_mode, layout_size
+from csglab.primitives import OFFSET_MAX, SHARPNESS_MAX, SHARPNESS_MIN, Primitives, default_mode, layout_size
 from csglab.sampling import Normalisation
 
 __all__ = [
@@ -144,6 +145,19 @@ class PrimitiveNet(nn.Module):
         with torch.no_grad():
             self.head.weight.mul_(head_gain)
             self.head.bias.copy_(start.to_flat().reshape(-1))
+
+    def set_start(self, prims: Primitives) -> None:
+        """Make ``prims`` (unbatched, this model's counts) what the network predicts before training:
+        the head's bias ← their flat vector (offsets and δ nudged 1e-6 inside their open ranges so the
+        flat vector is finite)."""
+        if prims.batch_shape or (prims.k_total, prims.k_neg, prims.faces, prims.mode) != self.key:
+            raise ValueError(f"set_start needs one unbatched set of {self.key}, got {prims}")
+        lo, hi = SHARPNESS_MIN, SHARPNESS_MAX
+        inside = prims.detach()._replace(
+            offsets=prims.offsets.detach().clamp(-OFFSET_MAX * (1 - 1e-6), -1e-6),
+            sharpness=prims.sharpness.detach().clamp(lo + 1e-3, hi - 1e-3))
+        with torch.no_grad():
+            self.head.bias.copy_(inside.to_flat().reshape(-1).to(self.head.bias))
 
     @property
     def key(self) -> tuple[int, int, int, str]:

@@ -404,6 +404,7 @@ class TrainConfig:
     checkpoint_every: int = 200
     amp: bool = True
     minutes: float | None = None
+    template_steps: int = 200
 
     def __post_init__(self) -> None:
         self.size = (int(self.size[0]), int(self.size[1]))
@@ -415,6 +416,8 @@ class TrainConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        if not isinstance(self.template_steps, int) or self.template_steps < 0:
+            raise ValueError(f"template_steps must be an integer ≥ 0, got {self.template_steps!r}")
         if not isinstance(self.val_scenes, int) or self.val_scenes < 0:
             raise ValueError(f"val_scenes must be an integer ≥ 0, got {self.val_scenes!r}")
         if not self.lr > 0:
@@ -514,17 +517,32 @@ def _optimizer(model: PrimitiveNet, config: TrainConfig) -> torch.optim.Optimize
     return torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay, fused=True)
 
 
+def template_start(scenes: SceneSet, config: TrainConfig) -> Primitives:
+    """The network's start before training: a random start polished for ``config.template_steps``
+    steps on the first training scene (its own samples, 100k free), so that the untrained network
+    already predicts a room-like decomposition (floor, walls, a few blocks) and training learns how
+    each image departs from it, instead of first moving K random boxes into a room's layout."""
+    from csglab.fit import polish, random_start
+
+    samples = make_samples(scenes.frames[0], n_free=100_000, seed=config.seed)
+    start = random_start(config.k_total, config.k_neg, config.faces, seed=config.seed, samples=samples,
+                         mode=config.mode)
+    return polish(start, samples, steps=config.template_steps, seed=config.seed, progress=False).primitives
+
+
 def train(config: TrainConfig, out_dir: str | os.PathLike, *, force: bool = False, resume: bool = False,
           progress: bool = True, device: str | torch.device | None = None,
           scenes: SceneSet | None = None, val: SceneSet | None = None) -> TrainResult:
     """Train a `PrimitiveNet` on ``config`` and write ``out_dir/checkpoint.pt``.
 
-    Each step draws ``batch`` scenes (uniformly, with the run's generator), augments them (random
-    crop of side scale ``crop_scale`` resized back, and a left-right flip), builds their samples from
-    the scene pools (`view_samples`) and takes one AdamW step on the mean of the paper's losses
-    (`batch_loss`). Every ``val_every`` steps the loss on the held-out scenes (un-augmented,
-    fixed samples) is recorded; every ``checkpoint_every`` steps and at the end a checkpoint is written
-    atomically. With ``config.minutes`` the run stops (and checkpoints) once that wall time is spent.
+    A fresh model first starts from `template_start` (``config.template_steps`` > 0; 0 keeps the
+    random spread of `PrimitiveNet`). Each step draws ``batch`` scenes (uniformly, with the run's
+    generator), augments them (random crop of side scale ``crop_scale`` resized back, and a
+    left-right flip), builds their samples from the scene pools (`view_samples`) and takes one AdamW
+    step on the mean of the paper's losses (`batch_loss`). Every ``val_every`` steps the loss on the
+    held-out scenes (un-augmented, fixed samples) is recorded; every ``checkpoint_every`` steps and at
+    the end a checkpoint is written atomically. With ``config.minutes`` the run stops (and
+    checkpoints) once that wall time is spent.
 
     ``resume`` continues ``out_dir/checkpoint.pt`` (same data and model config; ``steps`` and
     ``minutes`` may change) exactly where it stopped; without ``resume`` or ``force`` an existing
@@ -564,6 +582,8 @@ def train(config: TrainConfig, out_dir: str | os.PathLike, *, force: bool = Fals
         val = load_scene_set(config.val_scenes, config.size, "val", config.source, config.pool_surface,
                              config.pool_free, config.seed, config.epsilon, config.nyu_mat,
                              config.nyu_splits, progress=progress)
+    if ckpt is None and config.template_steps:
+        model.set_start(template_start(scenes, config).to(dev))
     val_gen = torch.Generator().manual_seed(config.seed + 2)
     val_batches = [] if val is None else [
         make_batch(val, list(range(i, min(i + config.batch, len(val)))), val_gen, config, augment=False)

@@ -21,6 +21,7 @@ from csglab.train import (
     predict_start,
     random_crop,
     scene_pool,
+    template_start,
     train,
     view_samples,
 )
@@ -139,7 +140,8 @@ def test_config_bad_input() -> None:
 
 def _cfg(**kw) -> TrainConfig:
     base = dict(k_total=4, k_neg=1, scenes=4, size=(H, W), steps=2, batch=2, n_surface=64, n_free=128,
-                pool_surface=256, pool_free=512, val_scenes=1, val_every=2, checkpoint_every=100)
+                pool_surface=256, pool_free=512, val_scenes=1, val_every=2, checkpoint_every=100,
+                template_steps=10)
     base.update(kw)
     return TrainConfig(**base)
 
@@ -238,3 +240,28 @@ def test_nyu_mat_source(tmp_path) -> None:
         load_scene_set(5, (H, W), source="nyu", nyu_mat=str(path), cache=False)
     with pytest.raises(ValueError, match="needs the path"):
         load_scene_set(2, (H, W), source="nyu", cache=False)
+
+
+def test_template_start_is_a_descent_fit_and_the_untrained_prediction(cache) -> None:
+    from csglab.fit import random_start
+    from csglab.losses import loss_terms
+    from csglab.net import PrimitiveNet, prepare_input
+
+    cfg = _cfg(template_steps=60)
+    scenes = load_scene_set(2, cfg.size, "train", progress=False)
+    tmpl = template_start(scenes, cfg)
+    samples = make_samples(scenes.frames[0], n_free=100_000, seed=cfg.seed)
+    rnd = random_start(cfg.k_total, cfg.k_neg, cfg.faces, seed=cfg.seed, samples=samples)
+    args = (samples.points, samples.labels, samples.kind)
+    assert float(loss_terms(tmpl, *args)["total"]) < 0.7 * float(loss_terms(rnd, *args)["total"])
+    model = PrimitiveNet(cfg.k_total, cfg.k_neg).eval()
+    model.set_start(tmpl)
+    with torch.no_grad():
+        model.head.weight.zero_()  # the bias alone: what the network predicts for any image
+        pred = model.predict(prepare_input(scenes.frames[1], samples.normalisation))
+    for name in ("center", "normals", "offsets", "sharpness"):
+        assert torch.allclose(getattr(pred, name), getattr(tmpl, name), atol=1e-4), name
+    with pytest.raises(ValueError, match="set_start"):
+        model.set_start(random_start(cfg.k_total + 1, cfg.k_neg))
+    with pytest.raises(ValueError, match="template_steps"):
+        _cfg(template_steps=-1)
