@@ -8,10 +8,13 @@ cube -> samples:
   inside ``p + eps r`` (behind the surface, label 1) and outside ``p - eps r``
   (in front of it, label 0), eps = 0.02 in normalised units (eps / scale metres);
 * **free-space ("bbx") samples**, uniform in the slightly padded bounding box of the
-  point cloud, extended towards the camera down to the near plane z = near·z_min (half the
-  nearest observed depth by default), labelled by the depth test below. Without that extension
-  nothing penalises a primitive that grows out of the box towards the camera, where it occludes
-  the scene in every rendering (seen on data_samples room_004: AbsRel 0.29 → see the bench notes).
+  point cloud, extended towards the camera down to the near plane z = near·z_min (5 % of the
+  nearest observed depth by default: almost to the camera), labelled by the depth test below.
+  Without that extension nothing penalises a primitive that grows out of the box towards the
+  camera, where it occludes the scene in every rendering (seen on data_samples room_004 with no
+  extension: AbsRel 0.29), or that swallows the camera itself, which then sees nothing but the
+  inside of the solid (seen on room_002, (12, 4), 1000 steps, with the near plane at half the
+  nearest depth: AbsRel 1.0; 0.038 with it at 10 %, 0.028 at 2 %).
 
 Depth test for a free-space sample q, projected to pixel (u, v) with observed depth D:
 ``z_q < D`` -> in front of the observed surface, seen empty by the camera -> label 0;
@@ -228,7 +231,7 @@ def gt_normals(frame: RGBDFrame, step: int = 1, max_rel_jump: float = 0.1) -> np
 
 
 def free_space_box(surface: ArrayT, normalisation: Normalisation, pad: float = 0.05,
-                   near: float = 0.5) -> tuple[ArrayT, ArrayT]:
+                   near: float = 0.05) -> tuple[ArrayT, ArrayT]:
     """The box (lo, hi) that free-space samples are drawn in, in normalised units: the bounding box
     of the normalised ``surface`` points (M, 3) padded by ``pad``, its near side (lowest z) pushed
     towards the camera to the plane z = ``near``·(nearest observed depth). numpy or torch."""
@@ -248,7 +251,7 @@ def make_samples(
     n_free: int = 1_000_000,
     seed: int = 0,
     pad: float = 0.05,
-    near: float = 0.5,
+    near: float = 0.05,
 ) -> Samples:
     """The paper's samples for one frame (see the module docstring for the rules).
 

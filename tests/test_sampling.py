@@ -121,12 +121,14 @@ def test_free_samples_depth_test_and_no_invalid_pixels(frame, samples):
     p = samples.points[free]
     s = samples.surface
     lo = s.min(0).values - 0.05 - 1e-5
-    lo[2] = min(float(lo[2]), (0.5 * frame.depth[frame.valid].min() - samples.normalisation.center[2])
+    lo[2] = min(float(lo[2]), (0.05 * frame.depth[frame.valid].min() - samples.normalisation.center[2])
                 * samples.normalisation.scale - 1e-5)
     assert torch.all(p >= lo) and torch.all(p <= s.max(0).values + 0.05 + 1e-5)
     # the box reaches towards the camera: nearer than any observed point there is only free space
     near = q[:, 2] < frame.depth[frame.valid].min()
     assert near.sum() > 100 and (samples.labels[free].numpy()[near] == 0).all()
+    # ... down to 5 % of the nearest depth, so that no primitive can swallow the camera unpenalised
+    assert q[:, 2].min() < 0.2 * frame.depth[frame.valid].min()
 
 
 def test_real_frame_samples_avoid_holes(real_frame):
