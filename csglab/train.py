@@ -405,6 +405,7 @@ class TrainConfig:
     amp: bool = True
     minutes: float | None = None
     template_steps: int = 200
+    template_rooms: int = 1
 
     def __post_init__(self) -> None:
         self.size = (int(self.size[0]), int(self.size[1]))
@@ -416,6 +417,8 @@ class TrainConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        if not isinstance(self.template_rooms, int) or self.template_rooms < 1:
+            raise ValueError(f"template_rooms must be a positive integer, got {self.template_rooms!r}")
         if not isinstance(self.template_steps, int) or self.template_steps < 0:
             raise ValueError(f"template_steps must be an integer ≥ 0, got {self.template_steps!r}")
         if not isinstance(self.val_scenes, int) or self.val_scenes < 0:
@@ -519,15 +522,21 @@ def _optimizer(model: PrimitiveNet, config: TrainConfig) -> torch.optim.Optimize
 
 def template_start(scenes: SceneSet, config: TrainConfig) -> Primitives:
     """The network's start before training: a random start polished for ``config.template_steps``
-    steps on the first training scene (its own samples, 100k free), so that the untrained network
-    already predicts a room-like decomposition (floor, walls, a few blocks) and training learns how
-    each image departs from it, instead of first moving K random boxes into a room's layout."""
+    steps on the pooled samples of the first ``config.template_rooms`` training scenes (each in its
+    own normalisation, all about the unit cube; 100k free samples in all), so that the untrained
+    network already predicts a typical room's decomposition (floor, walls, a few blocks) and
+    training learns how each image departs from it, instead of first moving K random boxes into a
+    room's layout."""
     from csglab.fit import polish, random_start
 
-    samples = make_samples(scenes.frames[0], n_free=100_000, seed=config.seed)
-    start = random_start(config.k_total, config.k_neg, config.faces, seed=config.seed, samples=samples,
+    frames = scenes.frames[:config.template_rooms]
+    parts = [make_samples(f, n_free=100_000 // len(frames), seed=config.seed + i)
+             for i, f in enumerate(frames)]
+    pooled = replace(parts[0], **{k: torch.cat([getattr(q, k) for q in parts])
+                                  for k in ("points", "labels", "kind")})
+    start = random_start(config.k_total, config.k_neg, config.faces, seed=config.seed, samples=pooled,
                          mode=config.mode)
-    return polish(start, samples, steps=config.template_steps, seed=config.seed, progress=False).primitives
+    return polish(start, pooled, steps=config.template_steps, seed=config.seed, progress=False).primitives
 
 
 def train(config: TrainConfig, out_dir: str | os.PathLike, *, force: bool = False, resume: bool = False,

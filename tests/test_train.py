@@ -247,13 +247,17 @@ def test_template_start_is_a_descent_fit_and_the_untrained_prediction(cache) -> 
     from csglab.losses import loss_terms
     from csglab.net import PrimitiveNet, prepare_input
 
-    cfg = _cfg(template_steps=60)
+    cfg = _cfg(template_steps=60, template_rooms=2)
     scenes = load_scene_set(2, cfg.size, "train", progress=False)
     tmpl = template_start(scenes, cfg)
-    samples = make_samples(scenes.frames[0], n_free=100_000, seed=cfg.seed)
+    both = [make_samples(f, n_free=50_000, seed=cfg.seed + 5) for f in scenes.frames]
+    samples = both[0]
     rnd = random_start(cfg.k_total, cfg.k_neg, cfg.faces, seed=cfg.seed, samples=samples)
-    args = (samples.points, samples.labels, samples.kind)
-    assert float(loss_terms(tmpl, *args)["total"]) < 0.7 * float(loss_terms(rnd, *args)["total"])
+
+    def loss(p):  # over both template rooms
+        return sum(float(loss_terms(p, q.points, q.labels, q.kind)["total"]) for q in both)
+
+    assert loss(tmpl) < 0.75 * loss(rnd)
     model = PrimitiveNet(cfg.k_total, cfg.k_neg).eval()
     model.set_start(tmpl)
     with torch.no_grad():
