@@ -41,7 +41,7 @@ from torchvision import tv_tensors
 from torchvision.transforms import v2
 from torchvision.transforms.v2 import functional as TF
 
-from csglab.atomic import atomic_path
+from csglab.atomic import atomic_path, write_bytes
 from csglab.data import Camera, RGBDFrame, cache_dir, load_frame_dir, load_nyu_mat, nyu_split, parse_size
 from csglab.losses import LossWeights, loss_terms
 from csglab.net import PrimitiveNet, check_input_size, load_checkpoint, prepare_input, save_checkpoint
@@ -760,6 +760,8 @@ def add_train_arguments(parser: Any) -> None:
     p.add_argument("--nyu-mat", default=None, help="train on NYUv2's nyu_depth_v2_labeled.mat instead")
     p.add_argument("--nyu-splits", default=None, help="NYUv2 splits.mat (train / test split)")
     p.add_argument("--no-augment", action="store_true", help="no random flip / scale / crop")
+    p.add_argument("--template-steps", type=int, default=TrainConfig.template_steps,
+                   help="descent steps of the template the untrained network predicts (0: a random spread)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when present)")
     p.add_argument("--threads", type=int, default=None,
@@ -781,7 +783,8 @@ def run_train(args: Any) -> dict[str, Any]:
                       size=parse_size(args.size), steps=args.steps, batch=args.batch, lr=args.lr,
                       seed=args.seed, source="nyu" if args.nyu_mat else "rooms", nyu_mat=args.nyu_mat,
                       nyu_splits=args.nyu_splits, augment=not args.no_augment, val_scenes=args.val_scenes,
-                      val_every=args.val_every, checkpoint_every=args.checkpoint_every, minutes=args.minutes)
+                      val_every=args.val_every, checkpoint_every=args.checkpoint_every, minutes=args.minutes,
+                      template_steps=args.template_steps)
     r = train(cfg, args.out, force=args.force, resume=args.resume, progress=not args.quiet,
               device=args.device)
     summary = {"checkpoint": str(r.checkpoint), "steps": r.steps_done, "minutes": r.seconds / 60,
@@ -789,7 +792,7 @@ def run_train(args: Any) -> dict[str, Any]:
                "train_loss": r.history["train"][-1]["loss"] if r.history["train"] else None,
                "val": [{"step": v["step"], "loss": v["loss"]} for v in r.history["val"]],
                "config": cfg.to_dict()}
-    Path(args.out, "train.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_bytes(Path(args.out, "train.json"), (json.dumps(summary, indent=2) + "\n").encode())
     return summary
 
 
