@@ -152,10 +152,9 @@ class PrimitiveNet(nn.Module):
         flat vector is finite)."""
         if prims.batch_shape or (prims.k_total, prims.k_neg, prims.faces, prims.mode) != self.key:
             raise ValueError(f"set_start needs one unbatched set of {self.key}, got {prims}")
-        lo, hi = SHARPNESS_MIN, SHARPNESS_MAX
-        inside = prims.detach()._replace(
-            offsets=prims.offsets.detach().clamp(-OFFSET_MAX * (1 - 1e-6), -1e-6),
-            sharpness=prims.sharpness.detach().clamp(lo + 1e-3, hi - 1e-3))
+        p = prims.detach()
+        inside = p._replace(offsets=p.offsets.clamp(-OFFSET_MAX * (1 - 1e-6), -1e-6),
+                            sharpness=p.sharpness.clamp(SHARPNESS_MIN + 1e-3, SHARPNESS_MAX - 1e-3))
         with torch.no_grad():
             self.head.bias.copy_(inside.to_flat().reshape(-1).to(self.head.bias))
 
