@@ -148,7 +148,7 @@ class PrimitiveNet(nn.Module):
 
     def set_start(self, prims: Primitives) -> None:
         """Make ``prims`` (unbatched, this model's counts) what the network predicts before training:
-        the head's bias ← their flat vector (offsets and δ nudged 1e-6 inside their open ranges so the
+        the head's bias ← their flat vector (offsets nudged 1e-6 and δ 1e-3 inside their open ranges so the
         flat vector is finite)."""
         if prims.batch_shape or (prims.k_total, prims.k_neg, prims.faces, prims.mode) != self.key:
             raise ValueError(f"set_start needs one unbatched set of {self.key}, got {prims}")
