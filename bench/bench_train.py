@@ -7,9 +7,11 @@ model; the median of ``--repeats`` timed runs of ``--steps`` steps after ``--war
 ``--compare``: train (12, 4) on 256 synthetic rooms at 120×160 for ``--minutes`` (default 5), then on
 the held-out ``data_samples`` rooms (never produced by the training stream) compare the mean depth
 AbsRel of network start + 50 polishing steps against random start + 200 steps. Prints JSON.
+``--segments K`` trains K × ``--minutes`` (each segment resumes the last) and scores the network
+start after each: the must-show's gap against training time.
 
     .venv/bin/python bench/bench_train.py [--batch 32] [--repeats 3]
-    .venv/bin/python bench/bench_train.py --compare [--minutes 5] [--out /tmp/csglab_bench_train]
+    .venv/bin/python bench/bench_train.py --compare [--minutes 5] [--segments 4] [--out DIR]
 """
 
 from __future__ import annotations
@@ -71,33 +73,42 @@ def throughput(batch: int, steps: int, warmup: int, repeats: int, size: tuple[in
 
 
 def compare(minutes: float, out: str, batch: int, n_free: int, rooms: int | None, lr: float, seed: int,
-            template_steps: int) -> dict:
+            template_steps: int, segments: int = 1) -> dict:
+    """Train for ``minutes`` (``segments`` times, each resuming the last: a curve against training
+    time), scoring network start + 0 and + 50 steps on the held-out rooms after each; random start
+    + 0 and + 200 steps are scored once."""
     cfg = TrainConfig(k_total=12, k_neg=4, scenes=256, size=(120, 160), steps=1_000_000, batch=batch,
                       minutes=minutes, val_every=100, checkpoint_every=1_000_000, lr=lr, seed=seed,
                       template_steps=template_steps)
-    r = train(cfg, out, force=True, progress=True)
     names = [n for n in data.list_samples() if n.startswith("room_")][:rooms]
-    rows = []
-    for name in names:
-        frame = data.load_sample(name).resized(cfg.size[1], cfg.size[0])
-        samples = make_samples(frame, n_free=n_free, seed=0)
-        net0 = predict_start(r.model, frame, cfg.size)
-        rnd0 = random_start(12, 4, 6, seed=0, samples=samples)
-        row = {"name": name}
-        for label, start, steps in (("network_0", net0, 0), ("network_50", net0, 50),
-                                    ("random_0", rnd0, 0), ("random_200", rnd0, 200)):
-            row[label] = polish_and_score(start, frame, samples, steps)[1]
-        rows.append(row)
-        print(json.dumps(row))
+    frames = [data.load_sample(n).resized(cfg.size[1], cfg.size[0]) for n in names]
+    samples = [make_samples(f, n_free=n_free, seed=0) for f in frames]
+    rows = [{"name": n} for n in names]
+    for row, frame, s in zip(rows, frames, samples, strict=True):
+        rnd0 = random_start(12, 4, 6, seed=0, samples=s)
+        for label, steps in (("random_0", 0), ("random_200", 200)):
+            row[label] = polish_and_score(rnd0, frame, s, steps)[1]
+    curve = []
+    for segment in range(segments):
+        r = train(cfg, out, force=segment == 0, resume=segment > 0, progress=True)
+        for row, frame, s in zip(rows, frames, samples, strict=True):
+            net0 = predict_start(r.model, frame, cfg.size)
+            for label, steps in (("network_0", 0), ("network_50", 50)):
+                row[label] = polish_and_score(net0, frame, s, steps)[1]
+        point = {"train_minutes": (segment + 1) * minutes, "train_steps": r.steps_done,
+                 "val_loss": r.history["val"][-1]["loss"],
+                 **{k: float(np.mean([row[k] for row in rows])) for k in ("network_0", "network_50")}}
+        curve.append(point)
+        print(json.dumps(point), flush=True)
     mean = {k: float(np.mean([row[k] for row in rows])) for k in rows[0] if k != "name"}
     wins = sum(row["network_50"] < row["random_200"] for row in rows)
-    return {"benchmark": "network_vs_random_start", "train_minutes": r.seconds / 60,
+    return {"benchmark": "network_vs_random_start", "train_minutes": segments * minutes,
             "train_steps": r.steps_done, "train_images_per_second": r.images_per_second, "batch": batch,
             "lr": lr, "seed": seed, "template_steps": template_steps,
             "scenes": 256, "size": [120, 160], "eval_rooms": len(rows), "eval_size": [120, 160],
             "n_free": n_free, "mean_absrel": mean,
             "network50_beats_random200": mean["network_50"] < mean["random_200"],
-            "rooms_where_network50_wins": wins, "rows": rows}
+            "rooms_where_network50_wins": wins, "curve": curve, "rows": rows}
 
 
 def main() -> None:
@@ -114,10 +125,13 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0, help="--compare: training seed")
     p.add_argument("--template-steps", type=int, default=TrainConfig.template_steps,
                    help="--compare: descent steps of the network's template start (0: a random spread)")
+    p.add_argument("--segments", type=int, default=1,
+                   help="--compare: train --minutes this many times (resuming), scoring after each")
     p.add_argument("--out", default="/tmp/csglab_bench_train")
     a = p.parse_args()
     if a.compare:
-        result = compare(a.minutes, a.out, a.batch, a.n_free, a.rooms, a.lr, a.seed, a.template_steps)
+        result = compare(a.minutes, a.out, a.batch, a.n_free, a.rooms, a.lr, a.seed, a.template_steps,
+                         a.segments)
         print(json.dumps(result, indent=2))
     else:
         print(json.dumps(throughput(a.batch, a.steps, a.warmup, a.repeats, (120, 160)), indent=2))

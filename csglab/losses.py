@@ -137,7 +137,9 @@ def _guide_masks(labels: Tensor) -> tuple[Tensor, Tensor]:
 
 def _scan_torch(points: Tensor, labels: Tensor, free: Tensor, normals: Tensor, bias: Tensor, delta: Tensor,
                 center: Tensor, k_pos: int, sigma: float, g: int, tau: float, chunk: int = 8192) -> Scan:
-    """The scan by dense torch ops over chunks of points (any device)."""
+    """The scan by dense torch ops over chunks of points (any device). It takes `_scan_c`'s arguments;
+    ``free`` and ``tau`` only serve the C kernel's fused terms, so they are unused here."""
+    del free, tau
     n, k = points.shape[0], bias.shape[0]
     dev = points.device
     arg_pos, arg_neg = torch.full((n,), -1, device=dev), torch.full((n,), -1, device=dev)
