@@ -458,8 +458,9 @@ def epoch(points: torch.Tensor, labels: torch.Tensor, kind: torch.Tensor, steps:
     lib = load()
     assert lib is not None
     start = torch.empty(steps + 1, dtype=torch.int64)
+    inputs = [t.contiguous() for t in (points, labels, kind)]  # alive until the call returns
     rc = lib.csg_epoch(ctypes.c_int64(points.shape[0]), ctypes.c_int64(steps), ctypes.c_double(fraction),
-                       ctypes.c_uint64(seed), *(_ptr(t.contiguous()) for t in (points, labels, kind)),
+                       ctypes.c_uint64(seed), *(_ptr(t) for t in inputs),
                        _ptr(out["slot"]), _ptr(start), _ptr(out["points"]), _ptr(out["labels"]),
                        _ptr(out["kind"]))
     if rc == -1:

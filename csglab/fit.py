@@ -154,7 +154,8 @@ class _Sampler:
             self.epoch = (self.buffers["points"], self.buffers["labels"], self.buffers["kind"])
         else:
             u = torch.rand(self.n, generator=self.gen, dtype=torch.float64)
-            slot = (u / self.fraction).floor().clamp_(max=self.per_epoch).to(torch.int16)
+            small = torch.int16 if self.per_epoch < 2 ** 15 else torch.int64  # int16 sorts faster
+            slot = (u / self.fraction).floor().clamp_(max=self.per_epoch).to(small)
             order = torch.sort(slot, stable=True).indices.to(self.points.device)  # keeps spatial order
             self.epoch = tuple(t.index_select(0, order) for t in (self.points, self.labels, self.kind))
             start = torch.cat((torch.zeros(1, dtype=torch.int64),

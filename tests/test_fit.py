@@ -149,3 +149,22 @@ def test_sampler_never_draws_an_empty_step():
     for _ in range(40):
         x, y, kind = sampler.next()
         assert len(x) >= 1 and bool(torch.isfinite(x).all())
+
+
+@pytest.mark.parametrize("kernel", [True, False])
+def test_sampler_epochs_longer_than_int16(kernel, monkeypatch):
+    """fraction 2e-5: 50000 steps per epoch, more than an int16 step index holds."""
+    if kernel and _cscan.load() is None:
+        pytest.skip("no C kernel here")
+    if not kernel:
+        monkeypatch.setattr(_cscan, "load", lambda: None)
+    n = 20_000
+    s = _ball(n, seed=1)
+    s.labels = torch.arange(n, dtype=torch.float32)
+    sampler = _Sampler(s, 2e-5, seed=0, device=torch.device("cpu"))
+    assert sampler.per_epoch == 50_000
+    sampler.next()
+    start = torch.tensor(sampler.start)
+    assert len(start) == 50_001 and bool((start.diff() >= 0).all()) and int(start[-1]) <= n
+    ids = sampler.epoch[1][:int(start[-1])].long()
+    assert len(ids.unique()) == len(ids)  # disjoint subsets
