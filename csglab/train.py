@@ -551,7 +551,7 @@ def train(config: TrainConfig, out_dir: str | os.PathLike, *, force: bool = Fals
     step on the mean of the paper's losses (`batch_loss`). Every ``val_every`` steps the loss on the
     held-out scenes (un-augmented, fixed samples) is recorded; every ``checkpoint_every`` steps and at
     the end a checkpoint is written atomically. With ``config.minutes`` the run stops (and
-    checkpoints) once that wall time is spent.
+    checkpoints) once that wall time (the template's descent included) is spent.
 
     ``resume`` continues ``out_dir/checkpoint.pt`` (same data and model config; ``steps`` and
     ``minutes`` may change) exactly where it stopped; without ``resume`` or ``force`` an existing
@@ -591,6 +591,7 @@ def train(config: TrainConfig, out_dir: str | os.PathLike, *, force: bool = Fals
         val = load_scene_set(config.val_scenes, config.size, "val", config.source, config.pool_surface,
                              config.pool_free, config.seed, config.epsilon, config.nyu_mat,
                              config.nyu_splits, progress=progress)
+    start = time.perf_counter()  # the time limit counts the template's descent too
     if ckpt is None and config.template_steps:
         model.set_start(template_start(scenes, config).to(dev))
     val_gen = torch.Generator().manual_seed(config.seed + 2)
@@ -604,7 +605,6 @@ def train(config: TrainConfig, out_dir: str | os.PathLike, *, force: bool = Fals
         save_checkpoint(path, model, config.to_dict(), force=True, optimizer=opt.state_dict(),
                         generator=gen.get_state(), step=step, history=history, seconds=spent)
 
-    start = time.perf_counter()
     t_run, images = 0.0, 0
     # with a time limit the step count is only a cap: no total, so no bogus remaining-time estimate
     bar = tqdm(total=None if config.minutes is not None else config.steps, initial=step, desc="train",
