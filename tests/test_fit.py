@@ -108,12 +108,17 @@ def test_check_frame():
         check_frame(S2(Camera(90, 100, 16, 12, 32, 24), (24, 32)), F(cam, 24, 32))
 
 
-@pytest.mark.parametrize("kernel", [True, False])
-def test_sampler_deals_disjoint_uniform_subsets_in_spatial_order(kernel, monkeypatch):
-    if kernel and _cscan.load() is None:
+@pytest.fixture(params=[True, False], ids=["c_kernel", "torch"])
+def kernel(request, monkeypatch) -> bool:
+    """Both sampler paths: the C epoch kernel, and the torch draw (the kernel hidden)."""
+    if request.param and _cscan.load() is None:
         pytest.skip("no C kernel here")
-    if not kernel:
+    if not request.param:
         monkeypatch.setattr(_cscan, "load", lambda: None)
+    return request.param
+
+
+def test_sampler_deals_disjoint_uniform_subsets_in_spatial_order(kernel):
     n = 103
     s = _ball(n, seed=3)
     s.labels = torch.arange(n, dtype=torch.float32)  # labels carry each sample's identity
@@ -151,13 +156,8 @@ def test_sampler_never_draws_an_empty_step():
         assert len(x) >= 1 and bool(torch.isfinite(x).all())
 
 
-@pytest.mark.parametrize("kernel", [True, False])
-def test_sampler_epochs_longer_than_int16(kernel, monkeypatch):
+def test_sampler_epochs_longer_than_int16(kernel):
     """fraction 2e-5: 50000 steps per epoch, more than an int16 step index holds."""
-    if kernel and _cscan.load() is None:
-        pytest.skip("no C kernel here")
-    if not kernel:
-        monkeypatch.setattr(_cscan, "load", lambda: None)
     n = 20_000
     s = _ball(n, seed=1)
     s.labels = torch.arange(n, dtype=torch.float32)
