@@ -5,7 +5,7 @@
 Workload (issue 4): (K_total, K−) = (36, 12), 6 faces, 200 steps, on the samples of one 240×320
 frame (data_samples room_000): 2·76,800 surface samples + 1M free-space samples kept after the
 frustum test (make_samples draws until about 1M remain), 10% per step. The reference
-(bench/reference_polish.py) costs the same every step, so it is timed over ``--ref-steps`` steps
+(`csglab.scratch.reference_polish`) costs the same every step, so it is timed over ``--ref-steps`` steps
 and scaled to ``--steps``. Memory: peak RSS growth (getrusage ru_maxrss) over the fast runs.
 Prints one JSON object; times are medians over ``--runs``.
 """
@@ -17,19 +17,15 @@ import json
 import platform
 import resource
 import statistics
-import sys
 import time
-from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from reference_polish import reference_polish  # noqa: E402
-
-from csglab import _cscan  # noqa: E402
-from csglab.data import load_sample  # noqa: E402
-from csglab.fit import polish, random_start  # noqa: E402
-from csglab.sampling import make_samples  # noqa: E402
+from csglab import _cscan
+from csglab.data import load_sample
+from csglab.fit import polish, random_start
+from csglab.sampling import make_samples
+from csglab.scratch import reference_polish
 
 
 def _rss_mb() -> float:

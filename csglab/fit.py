@@ -116,7 +116,7 @@ def spatial_order(points: Tensor, bits: int = 10) -> Tensor:
     return torch.argsort(key, stable=True)
 
 
-class _Sampler:
+class EpochSampler:
     """Epoch-dealt random subsets of one sample set (see the module docstring).
 
     Each epoch's subsets are laid out once, one after the other, so a step's subset is a
@@ -200,7 +200,7 @@ def polish(primitives: Primitives, samples, steps: int = 200, lr: float = 0.01, 
         for s in many or [samples]:
             check_frame(s, frame)
     dev = primitives.device
-    samplers = [_Sampler(s, fraction, seed, dev, primitives.center.dtype) for s in (many or [samples])]
+    samplers = [EpochSampler(s, fraction, seed, dev, primitives.center.dtype) for s in (many or [samples])]
     shape = (primitives.k_total, primitives.k_neg, primitives.faces, primitives.mode)
     raw = primitives.to_flat().detach().clone().requires_grad_(True)
     opt = torch.optim.AdamW([raw], lr=lr, weight_decay=weight_decay)

@@ -24,7 +24,7 @@ CUDA / without a compiler) keeping only the arg-min Φ per point and set, Σ C p
 the top-G guide samples and the nearest guide sample per primitive, then recomputes with autograd
 just those pairs: the winners (N·f), the points with Σ C > τ (all primitives of that set), K·G
 guidance pairs and K centres. Values and gradients equal the dense autograd formulas above up to
-float rounding (tests/test_losses.py checks it against bench/reference_polish.py).
+float rounding (tests/test_losses.py checks it against `csglab.scratch`).
 """
 
 from __future__ import annotations

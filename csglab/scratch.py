@@ -1,9 +1,11 @@
-"""The straightforward autograd implementation of the paper's losses and polishing loop.
+"""The losses and the polishing loop from scratch: the readable, dense autograd version.
 
-The comparison baseline for `csglab.losses` / `csglab.fit` (bench/bench_polish.py times both; the
-tests check that the fast losses and their gradients equal these). Every term is written exactly as
-its formula, on the dense (N, K, f) tensors, and autograd does the rest; see `csglab.losses` for the
-formulas and the paper sections.
+Every term of `csglab.losses` written exactly as its formula on the dense (N, K, f) tensors of all
+(point, primitive, face) triples, and a plain AdamW loop with the paper's schedule (paper Sec.
+Losses, Sec. Polishing and Descent). It is what notebook 04 shows before the fast path, the
+reference that tests/test_losses.py checks the fast losses and their gradients against, and the
+baseline that bench/bench_polish.py times `csglab.fit.polish` against. See
+`csglab.losses` for the formulas.
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from csglab import _cscan
-from csglab.fit import _Sampler, check_frame, lr_at, polish, random_start
+from csglab.fit import EpochSampler, check_frame, lr_at, polish, random_start
 from csglab.primitives import Primitives
 
 
@@ -122,7 +122,7 @@ def test_sampler_deals_disjoint_uniform_subsets_in_spatial_order(kernel):
     n = 103
     s = _ball(n, seed=3)
     s.labels = torch.arange(n, dtype=torch.float32)  # labels carry each sample's identity
-    sampler = _Sampler(s, 0.3, seed=5, device=torch.device("cpu"))
+    sampler = EpochSampler(s, 0.3, seed=5, device=torch.device("cpu"))
     assert sampler.per_epoch == 3 and sampler.kernel == kernel
     rank = torch.empty(n, dtype=torch.long)
     rank[sampler.labels.long()] = torch.arange(n)  # position in the spatial order
@@ -143,14 +143,14 @@ def test_sampler_deals_disjoint_uniform_subsets_in_spatial_order(kernel):
     # each step takes a sample with probability 0.3: 1200 steps, so 360 ± 16 (sd) hits per sample
     assert float((hits - 360).abs().max()) < 80
     assert abs(np.mean(sizes) - 0.3 * n) < 1.0 and min(sizes) > 0
-    first = _Sampler(s, 0.3, seed=5, device=torch.device("cpu")).next()[1]
-    assert torch.equal(_Sampler(s, 0.3, seed=5, device=torch.device("cpu")).next()[1], first)  # per seed
-    assert not torch.equal(_Sampler(s, 0.3, seed=6, device=torch.device("cpu")).next()[1], first)
+    first = EpochSampler(s, 0.3, seed=5, device=torch.device("cpu")).next()[1]
+    assert torch.equal(EpochSampler(s, 0.3, seed=5, device=torch.device("cpu")).next()[1], first)  # per seed
+    assert not torch.equal(EpochSampler(s, 0.3, seed=6, device=torch.device("cpu")).next()[1], first)
 
 
 def test_sampler_never_draws_an_empty_step():
     s = _ball(3, seed=0)
-    sampler = _Sampler(s, 0.1, seed=0, device=torch.device("cpu"))
+    sampler = EpochSampler(s, 0.1, seed=0, device=torch.device("cpu"))
     for _ in range(40):
         x, y, kind = sampler.next()
         assert len(x) >= 1 and bool(torch.isfinite(x).all())
@@ -161,7 +161,7 @@ def test_sampler_epochs_longer_than_int16(kernel):
     n = 20_000
     s = _ball(n, seed=1)
     s.labels = torch.arange(n, dtype=torch.float32)
-    sampler = _Sampler(s, 2e-5, seed=0, device=torch.device("cpu"))
+    sampler = EpochSampler(s, 2e-5, seed=0, device=torch.device("cpu"))
     assert sampler.per_epoch == 50_000
     sampler.next()
     start = torch.tensor(sampler.start)

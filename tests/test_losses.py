@@ -1,17 +1,12 @@
 """csglab.losses: hand-computed terms, fast (C and torch scans) vs the dense autograd reference."""
 
-import sys
-from pathlib import Path
-
 import pytest
 import torch
 
 from csglab import _cscan
 from csglab.losses import TERMS, LossWeights, loss_terms
 from csglab.primitives import Primitives
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
-from reference_polish import reference_terms  # noqa: E402
+from csglab.scratch import reference_terms
 
 BACKENDS = ["torch"] + (["c"] if _cscan.load() is not None else [])
 
