@@ -26,18 +26,22 @@ import numpy as np
 import torch
 
 from csglab import data
-from csglab.fit import random_start
-from csglab.net import PrimitiveNet
-from csglab.sampling import make_samples
-from csglab.train import (
-    TrainConfig,
-    batch_loss,
-    load_scene_set,
-    make_batch,
-    polish_and_score,
-    predict_start,
-    train,
-)
+from csglab.data import RGBDFrame
+from csglab.fit import polish, random_start
+from csglab.metrics import absrel
+from csglab.net import PrimitiveNet, predict_start
+from csglab.primitives import Primitives
+from csglab.render import render
+from csglab.sampling import Samples, make_samples
+from csglab.train import TrainConfig, batch_loss, load_scene_set, make_batch, train
+
+
+def polish_and_score(start: Primitives, frame: RGBDFrame, samples: Samples, steps: int, seed: int = 0
+                     ) -> tuple[Primitives, float]:
+    """Polish ``start`` for ``steps`` steps (a complete schedule; 0 = no polishing) and return the
+    primitives and their depth AbsRel on ``frame``."""
+    p = start if steps == 0 else polish(start, samples, steps=steps, seed=seed, progress=False).primitives
+    return p, absrel(frame, render(p, frame.camera, normalisation=samples.normalisation))
 
 
 def throughput(batch: int, steps: int, warmup: int, repeats: int, size: tuple[int, int]) -> dict:

@@ -30,6 +30,7 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -121,9 +122,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="marching-cubes grid size of mesh.glb (default 128)")
     o.add_argument("--quiet", action="store_true", help="no progress bar")
     fit.set_defaults(run=run_fit)
-    from csglab.train import add_checkpoint_argument, add_train_arguments, cli_train
-
-    add_checkpoint_argument(g)
+    g.add_argument("--checkpoint", default=None,
+                   help="a `csglab train` checkpoint: polish the network's prediction")
     train = sub.add_parser("train", help="train the network start (ResNet-18 RGB-D → primitives)")
     add_train_arguments(train)
     train.set_defaults(run=cli_train)
@@ -218,8 +218,8 @@ def run_fit(args: argparse.Namespace) -> int:
     device = torch.device(args.device)
     samples = make_samples(frame, n_free=args.n_free, seed=args.seed)
     args.steps = args.steps or (200 if args.checkpoint else 1000)
-    if args.checkpoint:  # network start (csglab.train); its unpolished metrics go into metrics.json
-        from csglab.train import network_start
+    if args.checkpoint:  # network start (csglab.net); its unpolished metrics go into metrics.json
+        from csglab.net import network_start
 
         start, unpolished = network_start(args.checkpoint, frame, args.k_total, args.k_neg, args.faces)
     else:
@@ -244,6 +244,78 @@ def run_fit(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(f"AbsRel {metrics['absrel']:.4f}, normals {metrics['normal_mean']:.1f}°, "
               f"{metrics['seconds']:.1f} s → {out}")
+    return 0
+
+
+# ---- train -------------------------------------------------------------------------------------
+
+
+def add_train_arguments(parser: Any) -> None:
+    """The options of ``python -m csglab train`` (an argparse parser or subparser)."""
+    from csglab.train import TrainConfig
+
+    p = parser
+    p.add_argument("--k-total", type=int, required=True, help="primitives in total (K_total)")
+    p.add_argument("--k-neg", type=int, default=0, help="negative primitives among them (K−)")
+    p.add_argument("--faces", type=int, default=6, help="faces per primitive (6: parallelepipeds)")
+    p.add_argument("--scenes", type=int, default=256, help="training scenes")
+    p.add_argument("--size", default="120x160",
+                   help="training image size HxW, height first as in the paper's 240x320 (default 120x160)")
+    p.add_argument("--steps", type=int, default=1000, help="training steps (the paper: 20000)")
+    p.add_argument("--batch", type=int, default=32, help="images per step (the paper: 96)")
+    p.add_argument("--lr", type=float, default=2e-4, help="AdamW learning rate")
+    p.add_argument("--minutes", type=float, default=None, help="stop (and checkpoint) after this wall time")
+    p.add_argument("--val-scenes", type=int, default=16, help="held-out validation scenes")
+    p.add_argument("--val-every", type=int, default=50, help="validate every N steps")
+    p.add_argument("--checkpoint-every", type=int, default=200, help="checkpoint every N steps")
+    p.add_argument("--nyu-mat", default=None, help="train on NYUv2's nyu_depth_v2_labeled.mat instead")
+    p.add_argument("--nyu-splits", default=None, help="NYUv2 splits.mat (train / test split)")
+    p.add_argument("--no-augment", action="store_true", help="no random flip / scale / crop")
+    p.add_argument("--template-steps", type=int, default=TrainConfig.template_steps,
+                   help="descent steps of the template the untrained network predicts (0: a random spread)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when present)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="CPU threads for torch (default: torch's; 1 is much faster on a busy shared machine)")
+    p.add_argument("--out", required=True, help="output folder (checkpoint.pt, train.json)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing checkpoint")
+    p.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run_train(args: Any) -> dict[str, Any]:
+    """``python -m csglab train``: train, write ``out/checkpoint.pt`` and ``out/train.json`` (a summary:
+    steps, minutes, images/s, last training loss, validation history); returns the summary."""
+    from csglab.data import parse_size
+    from csglab.train import TrainConfig, train
+
+    if args.threads is not None:
+        if args.threads < 1:
+            raise ValueError(f"--threads must be ≥ 1, got {args.threads}")
+        torch.set_num_threads(args.threads)
+    cfg = TrainConfig(k_total=args.k_total, k_neg=args.k_neg, faces=args.faces, scenes=args.scenes,
+                      size=parse_size(args.size), steps=args.steps, batch=args.batch, lr=args.lr,
+                      seed=args.seed, source="nyu" if args.nyu_mat else "rooms", nyu_mat=args.nyu_mat,
+                      nyu_splits=args.nyu_splits, augment=not args.no_augment, val_scenes=args.val_scenes,
+                      val_every=args.val_every, checkpoint_every=args.checkpoint_every, minutes=args.minutes,
+                      template_steps=args.template_steps)
+    r = train(cfg, args.out, force=args.force, resume=args.resume, progress=not args.quiet,
+              device=args.device)
+    summary = {"checkpoint": str(r.checkpoint), "steps": r.steps_done, "minutes": r.seconds / 60,
+               "images_per_second": r.images_per_second,
+               "train_loss": r.history["train"][-1]["loss"] if r.history["train"] else None,
+               "val": [{"step": v["step"], "loss": v["loss"]} for v in r.history["val"]],
+               "config": cfg.to_dict()}
+    write_bytes(Path(args.out, "train.json"), (json.dumps(summary, indent=2) + "\n").encode())
+    return summary
+
+
+def cli_train(args: Any) -> int:
+    """The ``train`` subcommand of `csglab.cli`: `run_train`, then a one-line summary; exit status 0."""
+    s = run_train(args)
+    val = f", val loss {s['val'][-1]['loss']:.4f}" if s["val"] else ""
+    print(f"{s['steps']} steps in {s['minutes']:.1f} min ({s['images_per_second']:.1f} images/s), "
+          f"train loss {s['train_loss']:.4f}{val} → {s['checkpoint']}")
     return 0
 
 

@@ -41,7 +41,7 @@ from torch import Tensor, nn
 from csglab.atomic import atomic_path
 from csglab.data import RGBDFrame
 from csglab.primitives import OFFSET_MAX, SHARPNESS_MAX, SHARPNESS_MIN, Primitives, default_mode, layout_size
-from csglab.sampling import Normalisation
+from csglab.sampling import Normalisation, normalise, point_cloud
 
 __all__ = [
     "DECODER_SIZES",
@@ -55,6 +55,10 @@ __all__ = [
     "library_versions",
     "save_checkpoint",
     "load_checkpoint",
+    "pick_device",
+    "load_model",
+    "predict_start",
+    "network_start",
 ]
 
 DECODER_SIZES = (1048, 1048, 2048)
@@ -256,3 +260,65 @@ def load_checkpoint(path: str | os.PathLike, k_total: int | None = None, k_neg: 
         raise ValueError(f"checkpoint {path}: weights do not fit a {model.key} model ({e})") from None
     model.to(map_location).eval()
     return model, ckpt
+
+
+# ---------------------------------------------------------------------------------- network start
+
+
+def pick_device(device: str | torch.device | None = None) -> torch.device:
+    """CUDA when present (else CPU), or the given device."""
+    if device is not None:
+        return torch.device(device)
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def load_model(checkpoint: str | os.PathLike, k_total: int | None = None, k_neg: int | None = None,
+               faces: int | None = None, device: str | torch.device | None = None,
+               ) -> tuple[PrimitiveNet, dict[str, Any]]:
+    """A trained model (eval mode, on ``device``, default CUDA when present) and its training config
+    (the checkpoint's ``config``: `csglab.train.TrainConfig.to_dict`, ``size`` = [H, W])."""
+    model, ckpt = load_checkpoint(checkpoint, k_total, k_neg, faces, map_location="cpu")
+    return model.to(pick_device(device)), dict(ckpt["config"])
+
+
+def _trained_size(config: dict[str, Any]) -> tuple[int, int] | None:
+    size = config.get("size")
+    return None if size is None else (int(size[0]), int(size[1]))
+
+
+def predict_start(model: PrimitiveNet | str | os.PathLike, frame: RGBDFrame,
+                  size: tuple[int, int] | None = None) -> Primitives:
+    """The network's primitives for ``frame``, in the frame's normalisation (the one of
+    ``make_samples(frame)``), ready for `csglab.fit.polish` and `csglab.render.render` (paper
+    Sec. Implementation Details: the network's prediction is the start that polishing refines).
+
+    ``model`` is a `PrimitiveNet` or a checkpoint path. The network sees the frame resized to
+    ``size`` = (H, W) (default: the checkpoint's training size, or the frame's own size), with the
+    depth channel in the full frame's normalisation. Deterministic: float32, eval mode."""
+    if not isinstance(model, PrimitiveNet):
+        model, cfg = load_model(model)
+        size = _trained_size(cfg) if size is None else size
+    size = (frame.height, frame.width) if size is None else (int(size[0]), int(size[1]))
+    check_input_size(*size)
+    norm = normalise(point_cloud(frame)[0])
+    view = frame if size == (frame.height, frame.width) else frame.resized(size[1], size[0])
+    dev = next(model.parameters()).device
+    was = model.training
+    model.eval()
+    with torch.no_grad():
+        prims = model.predict(prepare_input(view, norm).to(dev))
+    model.train(was)
+    return prims
+
+
+def network_start(checkpoint: str | os.PathLike, frame: RGBDFrame, k_total: int | None = None,
+                  k_neg: int | None = None, faces: int | None = None) -> tuple[Primitives, dict[str, Any]]:
+    """For ``fit --checkpoint``: the network's primitives for ``frame`` (checked against the asked
+    (k_total, k_neg, faces) where given) and the metrics of this unpolished prediction
+    (`csglab.metrics.score`, keys prefixed by nothing; the caller stores them under ``"unpolished"``)."""
+    from csglab.metrics import score
+
+    model, cfg = load_model(checkpoint, k_total, k_neg, faces, device="cpu")
+    prims = predict_start(model, frame, _trained_size(cfg))
+    metrics, _ = score(prims, frame, normalise(point_cloud(frame)[0]))
+    return prims, metrics
