@@ -1,0 +1,191 @@
+"""csglab.ensemble: the zoo as data, starts, S→R / R→S selection, batched polishing, figures."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from csglab.data import load_sample
+from csglab.ensemble import (
+    PAPER_ZOO,
+    POSITIVE_ZOO,
+    Config,
+    check_zoo,
+    checkpoint_path,
+    choice_histogram,
+    ensemble,
+    format_configs,
+    make_starts,
+    misclassified,
+    model_figure,
+    parse_configs,
+    polish_grouped,
+    zoo_browser,
+    zoo_figure,
+)
+from csglab.fit import polish, random_start
+from csglab.primitives import Primitives
+from csglab.sampling import make_samples
+
+ZOO = parse_configs("12:0,12:4,24:0")
+
+
+def test_paper_zoo_is_the_papers_18():
+    assert len(PAPER_ZOO) == 18
+    assert {c.k_total for c in PAPER_ZOO} == {12, 24, 36}
+    assert all(c.k_neg % 4 == 0 and c.k_neg <= c.k_total - 4 and c.faces == 6 for c in PAPER_ZOO)
+    assert [c.name for c in POSITIVE_ZOO] == ["12:0", "24:0", "36:0"]
+    assert parse_configs("paper") == PAPER_ZOO and parse_configs("pos") == POSITIVE_ZOO
+
+
+def test_parse_format_round_trip():
+    zoo = parse_configs(" 12:0, 24:8,36:12:12 ")
+    assert zoo == (Config(12, 0), Config(24, 8), Config(36, 12, 12))
+    assert format_configs(zoo) == "12:0,24:8,36:12:12"
+    assert parse_configs(format_configs(PAPER_ZOO)) == PAPER_ZOO
+    assert checkpoint_path("z", Config(24, 8)).as_posix() == "z/k24_n8_f6/checkpoint.pt"
+
+
+@pytest.mark.parametrize("text, words", [
+    ("", "empty"), ("12", "malformed"), ("12:4:6:1", "malformed"), ("a:b", "malformed"),
+    ("12:-4", "malformed"), ("12:12", "K−"), ("0:0", "K_total"), ("12:4:3", "faces"),
+    ("12:4,24:8,12:4", "twice"), ("12:4,", "malformed"),
+])
+def test_parse_configs_errors(text, words):
+    with pytest.raises(ValueError, match=words):
+        parse_configs(text)
+
+
+def test_check_zoo_rejects_empty_and_non_configs():
+    with pytest.raises(ValueError, match="empty"):
+        check_zoo([])
+    with pytest.raises(ValueError, match="Config"):
+        check_zoo([(12, 4)])
+
+
+def test_misclassified_counts_wrong_side_of_one_half():
+    box = Primitives.cuboid(center=[0, 0, 0], size=[1, 1, 1])
+    pts = torch.tensor([[0.0, 0, 0], [0.1, 0.1, 0], [2.0, 0, 0], [0, 3.0, 0]])
+    right = SimpleNamespace(points=pts, labels=torch.tensor([1.0, 1, 0, 0]))
+    half = SimpleNamespace(points=pts, labels=torch.tensor([1.0, 0, 0, 1]))
+    assert misclassified(box, right) == 0.0
+    assert misclassified(box, half, chunk=3) == 0.5
+    both = Primitives.stack([box, box._replace(center=torch.tensor([[5.0, 0, 0]]))])
+    np.testing.assert_allclose(misclassified(both, right), [0.0, 0.5])
+
+
+@pytest.fixture(scope="module")
+def frames():
+    return [load_sample(n).resized(64, 48) for n in ("room_000", "room_001")]
+
+
+@pytest.fixture(scope="module")
+def result(frames):
+    return ensemble(frames, ZOO, strategy="both", steps=8, n_free=4000, seed=3)
+
+
+def test_polish_grouped_matches_separate_calls(frames):
+    s = make_samples(frames[0], n_free=3000, seed=0)
+    starts = [random_start(12, 4, seed=i, samples=s) for i in range(2)] + [random_start(12, 0, samples=s)]
+    got, secs = polish_grouped(starts, [s, s, s], steps=6, seed=1)
+    assert len(got) == 3 and all(x > 0 for x in secs) and secs[0] == secs[1]
+    for p0, p in zip(starts, got, strict=True):
+        alone = polish(p0, s, steps=6, seed=1, progress=False).primitives
+        torch.testing.assert_close(p.center, alone.center, rtol=1e-4, atol=1e-5)
+        torch.testing.assert_close(p.offsets, alone.offsets, rtol=1e-4, atol=1e-5)
+
+
+def test_r2s_picks_lowest_absrel_and_s2r_fewest_misclassified(result):
+    t, m = result.table, len(ZOO)
+    assert len(t) == 2 * m and bool(t.polished.all()) and set(t.start) == {"random"}
+    for fi, name in enumerate(result.frames):
+        block = t[t.frame == name]
+        r2s, s2r = result.choice("r2s", fi), result.choice("s2r", fi)
+        assert r2s.absrel == block.absrel.min() and r2s.row == block.absrel.idxmin()
+        assert s2r.row == block.misclassified.idxmin() and s2r.absrel == t.absrel[s2r.row]
+        assert s2r.seconds < r2s.seconds  # S→R polishes one model, R→S all of them
+    per = result.per_config()
+    assert result.choices[result.choices.strategy == "r2s"].absrel.mean() <= per.absrel.min() + 1e-12
+    summary = result.summary()
+    assert list(summary.method)[1:] == ["r2s", "s2r"] and summary.method[0].startswith("best single")
+    assert set(result.seconds) >= {"samples", "starts", "select", "polish", "render", "score", "total"}
+    assert result.peak_rss_mb > 0 and result.peak_cuda_mb is None
+
+
+def test_s2r_polishes_only_the_chosen_model(frames, result):
+    r = ensemble(frames, ZOO, strategy="s2r", steps=8, n_free=4000, seed=3)
+    assert int(r.table.polished.sum()) == 2 and r.table.absrel.isna().sum() == 2 * len(ZOO) - 2
+    assert list(r.choices.strategy) == ["s2r", "s2r"]
+    # same seed, same selection and the same polished model as the S→R read off the "both" run
+    np.testing.assert_allclose(r.choices.absrel, result.choices[result.choices.strategy == "s2r"].absrel,
+                               rtol=1e-5)
+
+
+def test_keep_renderings_false_keeps_the_chosen_only(frames):
+    r = ensemble(frames[:1], ZOO, strategy="both", steps=4, n_free=3000, keep_renderings=False)
+    assert set(r.renderings) == {int(r.choice("r2s").row), int(r.choice("s2r").row)}
+
+
+def test_ensemble_bad_input(frames, tmp_path):
+    with pytest.raises(ValueError, match="strategy"):
+        ensemble(frames[0], ZOO, strategy="best")
+    with pytest.raises(ValueError, match="empty"):
+        ensemble(frames[0], [])
+    with pytest.raises(ValueError, match="no frames"):
+        ensemble([], ZOO)
+    with pytest.raises(ValueError, match="does not exist"):
+        ensemble(frames[0], ZOO, zoo_dir=tmp_path / "missing")
+    with pytest.raises(ValueError, match="steps"):
+        ensemble(frames[0], ZOO, steps=0)
+
+
+def test_starts_network_where_the_zoo_has_a_checkpoint(frames, tmp_path):
+    from csglab.net import PrimitiveNet, save_checkpoint
+
+    save_checkpoint(checkpoint_path(tmp_path, Config(12, 4)), PrimitiveNet(12, 4), {"size": [64, 80]})
+    s = make_samples(frames[0], n_free=2000)
+    starts = make_starts(frames[0], s, ZOO, zoo_dir=tmp_path)
+    assert [st.source for st in starts] == ["random", "network", "random"]
+    assert starts[1].checkpoint.endswith("k12_n4_f6/checkpoint.pt")
+    assert starts[1].primitives.k_neg == 4 and not starts[1].primitives.batch_shape
+    # a checkpoint for another configuration in (12, 0)'s folder
+    save_checkpoint(checkpoint_path(tmp_path, Config(12, 0)), PrimitiveNet(24, 0), {"size": [64, 80]})
+    with pytest.raises(ValueError, match="k_total"):
+        make_starts(frames[0], s, ZOO, zoo_dir=tmp_path)
+    checkpoint_path(tmp_path, Config(24, 0)).parent.mkdir()
+    checkpoint_path(tmp_path, Config(24, 0)).write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="corrupt"):
+        make_starts(frames[0], s, [Config(24, 0)], zoo_dir=tmp_path)
+
+
+def test_zoo_figure_marks_the_chosen_model(frames, result):
+    fig = zoo_figure(result, frames[0], 0, "r2s")
+    chosen = result.table.config[int(result.choice("r2s", 0).row)]
+    starred = [ax.get_title() for ax in fig.axes if "★" in ax.get_title()]
+    assert starred == [f"{chosen}  AbsRel {result.choice('r2s', 0).absrel:.3f} ★"]
+    assert sum("AbsRel" in ax.get_title() for ax in fig.axes) == len(ZOO)
+
+
+def test_model_figure_shows_that_models_metrics(frames, result):
+    fig = model_figure(result, frames[1], 12, 4, frame_index=1)
+    row = result.table.loc[result.row(1, Config(12, 4))]
+    assert f"AbsRel {row.absrel:.4f}" in fig.get_suptitle() and "K−=4" in fig.get_suptitle()
+    depth = fig.axes[0].get_images()[0].get_array()
+    assert depth.shape[:2] == (48, 64)
+    assert "not in this zoo" in model_figure(result, frames[0], 24, 8).get_suptitle()
+
+
+def test_choice_histogram_counts_every_frame(result):
+    fig = choice_histogram(result)
+    assert len(fig.axes) == 2 and fig.axes[0].get_title().startswith("S→R")
+    for ax in fig.axes:
+        assert sum(p.get_height() for p in ax.patches) == len(result.frames)
+
+
+def test_zoo_browser_sliders(frames, result):
+    app = zoo_browser(result, frames[0])
+    k_total, k_neg = app.children[0], app.children[1]
+    assert list(k_total.options) == [12, 24] and (k_neg.min, k_neg.max, k_neg.step) == (0, 4, 4)
