@@ -90,7 +90,7 @@ static inline void add_grad(double *g, int K, int F, int k, float gphi, const fl
 
 int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int K, int F, int kpos,
              const float *nrm, const float *bias, const float *delta, const float *ctr,
-             float sigma, int G, float tau, int nthreads,
+             float sigma, int G, float tau, int neg_guide, int carve, int nthreads,
              int32_t *arg_pos, float *sum_pos, int32_t *arg_neg, float *sum_neg,
              float *topv, int32_t *topi, float *locv, int32_t *loci, double *vals, double *grads) {
     if (F > FMAX) return -1;
@@ -103,12 +103,12 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
         int t = omp_get_thread_num();
         float *tv = topv + (int64_t)t * K * G; int32_t *ti = topi + (int64_t)t * K * G;
         float *lv = locv + (int64_t)t * K; int32_t *li = loci + (int64_t)t * K;
-        double *val = vals + 4 * t;            /* free SSE, surface SSE, overlap+, overlap- */
-        double *gs = grads + 3 * R * t;        /* gradients of: free SSE, surface SSE, overlap */
+        double *val = vals + 5 * t;            /* free SSE, surface SSE, overlap+, overlap-, hidden */
+        double *gs = grads + 4 * R * t;        /* gradients of: free SSE, surface SSE, overlap, hidden */
         for (int j = 0; j < K * G; j++) { tv[j] = FLT_MAX; ti[j] = -1; }
         for (int k = 0; k < K; k++) { lv[k] = FLT_MAX; li[k] = -1; }
-        for (int j = 0; j < 4; j++) val[j] = 0.0;
-        for (int64_t j = 0; j < 3 * R; j++) gs[j] = 0.0;
+        for (int j = 0; j < 5; j++) val[j] = 0.0;
+        for (int64_t j = 0; j < 4 * R; j++) gs[j] = 0.0;
         /* per block of LANES points and every primitive k: halfspaces H, softmax weights W, phi, C, dC */
         float *H = malloc(sizeof(float) * K * F * LANES), *W = malloc(sizeof(float) * K * F * LANES);
         float *PHI = malloc(sizeof(float) * K * LANES), *CK = malloc(sizeof(float) * K * LANES);
@@ -132,7 +132,10 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
                 x[l] = pts[3 * p]; y[l] = pts[3 * p + 1]; z[l] = pts[3 * p + 2];
                 bp[l] = FLT_MAX; bn[l] = FLT_MAX; sp[l] = 0.f; sn[l] = 0.f; ap[l] = 0; an[l] = kpos;
                 /* padding lanes (l >= nl) never guide */
-                gp[l] = l < nl && lab[p] > 0.5f; gn[l] = l < nl && lab[p] <= 0.5f;
+                /* negatives' guide points (neg_guide): 0 free (y = 0), 1 occupied (y = 1), 2 free points
+                   the positives cover (O+ > 1/2: set below, once the positives are scanned) */
+                gp[l] = l < nl && lab[p] > 0.5f;
+                gn[l] = l < nl && (neg_guide == 1 ? lab[p] > 0.5f : neg_guide == 0 && lab[p] <= 0.5f);
                 guide_pos |= gp[l] > 0.5f; guide_neg |= gn[l] > 0.5f;
                 lox = x[l] < lox ? x[l] : lox; hix = x[l] > hix ? x[l] : hix;
                 loy = y[l] < loy ? y[l] : loy; hiy = y[l] > hiy ? y[l] : hiy;
@@ -144,6 +147,13 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
                                     + (hiz - loz) * (hiz - loz)) * 1.0001f + 1e-6f;
             /* pass 1: every primitive; keep arg-min phi, sum C, guidance, nearest */
             for (int k = 0; k < K; k++) {
+                if (k == kpos && neg_guide == 2 && kpos > 0) {
+                    guide_neg = 0;
+                    for (int l = 0; l < LANES; l++) {
+                        gn[l] = l < nl && lab[base + l] <= 0.5f && CK[ap[l] * LANES + l] > 0.5f;
+                        guide_neg |= gn[l] > 0.5f;
+                    }
+                }
                 float dk = delta[k], inv = 1.0f / dk;
                 float (*h)[LANES] = (float (*)[LANES])(H + (int64_t)k * F * LANES);
                 float (*w)[LANES] = (float (*)[LANES])(W + (int64_t)k * F * LANES);
@@ -250,25 +260,35 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
                     for (int l = 0; l < nl; l++)
                         if (d2[l] < lv[k]) { lv[k] = d2[l]; li[k] = base + l; }
             }
-            /* pass 2, sample loss: O = relu(O+ - O-) (O = O+ without negatives), O+- = C of the
-               arg-min phi; SSE = sum (O - y)^2 over free / surface points and its exact gradient,
-               which reaches only the winners: dSSE/dphi+ = 2 (O - y) dC+/dphi, and the opposite
-               sign for phi- (both zero where relu clips). */
+            /* pass 2, sample loss: O = relu(O+ - O-) (carve 0; carve 1: O+ (1 - O-)); O = O+ without
+               negatives; O+- = C of the arg-min phi; SSE = sum (O - y)^2 over free / surface points and
+               its exact gradient, which reaches only the winners: dSSE/dphi+- = 2 (O - y) dO/dC+- dC/dphi
+               (zero where relu clips). Hidden (with negatives): sum over free points with y = 0 under a
+               negative (O- > 1/2) of O+^2, its gradient through O+ only. */
             for (int l = 0; l < nl; l++) {
                 int kp = ap[l], kn = an[l];
-                float o = CK[kp * LANES + l], on = 1.f;
-                if (K > kpos) { o -= CK[kn * LANES + l]; on = o > 0.f; o = on ? o : 0.f; }
-                float r = o - lab[base + l];
+                float cp = CK[kp * LANES + l], cn = K > kpos ? CK[kn * LANES + l] : 0.f;
+                float o = cp, dop = 1.f, don = 0.f;
+                if (K > kpos && carve == 1) { o = cp * (1.f - cn); dop = 1.f - cn; don = -cp; }
+                else if (K > kpos) { o = cp - cn; dop = o > 0.f; don = -dop; o = o > 0.f ? o : 0.f; }
+                float yl = lab[base + l], r = o - yl;
                 int fr = isfree[base + l] > 0.5f;
                 val[fr ? 0 : 1] += (double)r * r;
-                if (on == 0.f) continue;
                 double *g = gs + (fr ? 0 : R);
                 for (int set = 0; set < (K > kpos ? 2 : 1); set++) {
                     int k = set ? kn : kp;
-                    float gphi = 2.0f * r * (set ? -1.f : 1.f) * DC[k * LANES + l];
+                    float gphi = 2.0f * r * (set ? don : dop) * DC[k * LANES + l];
                     if (gphi != 0.f)
                         add_grad(g, K, F, k, gphi, W + (int64_t)k * F * LANES + l,
                                  H + (int64_t)k * F * LANES + l, PHI[k * LANES + l], delta[k],
+                                 x[l], y[l], z[l]);
+                }
+                if (K > kpos && fr && yl <= 0.5f && cn > 0.5f) {
+                    val[4] += (double)cp * cp;
+                    float gphi = 2.0f * cp * DC[kp * LANES + l];
+                    if (gphi != 0.f)
+                        add_grad(gs + 3 * R, K, F, kp, gphi, W + (int64_t)kp * F * LANES + l,
+                                 H + (int64_t)kp * F * LANES + l, PHI[kp * LANES + l], delta[kp],
                                  x[l], y[l], z[l]);
                 }
             }
@@ -416,13 +436,15 @@ def _ptr(t: torch.Tensor) -> ctypes.c_void_p:
 
 def scan(points: torch.Tensor, labels: torch.Tensor, free: torch.Tensor, normals: torch.Tensor,
          bias: torch.Tensor, delta: torch.Tensor, center: torch.Tensor, k_pos: int, sigma: float, g: int,
-         tau: float) -> dict[str, torch.Tensor]:
+         tau: float, neg_guide: int = 0, carve: int = 0) -> dict[str, torch.Tensor]:
     """Run the kernel on CPU tensors of one primitive set: points (N, 3), labels (N,), free (N,) bool,
     normals (K, f, 3), bias (K, f), delta (K,), center (K, 3). Returns a dict of arg_pos, sum_pos,
     arg_neg, sum_neg (N,), top_val / top_idx (T, K, G), loc_val / loc_idx (T, K) per thread, and,
-    summed over the threads, ``values`` (4,) = (Σ_free (O − y)², Σ_surface (O − y)², Σ relu(S+ − τ)²,
-    Σ relu(S− − τ)²) and ``grads`` (3, R): the gradients of the first two and of the overlap sum with
-    respect to [normals (K·f·3) | bias (K·f) | delta (K)]."""
+    summed over the threads, ``values`` (5,) = (Σ_free (O − y)², Σ_surface (O − y)², Σ relu(S+ − τ)²,
+    Σ relu(S− − τ)², Σ hidden O+²) and ``grads`` (4, R): the gradients of the first two, of the overlap
+    sum and of the hidden sum with respect to [normals (K·f·3) | bias (K·f) | delta (K)].
+    ``neg_guide``: the negatives' guide points, 0 free (y = 0), 1 occupied, 2 free with O+ > ½;
+    ``carve``: 0 O = relu(O+ − O−), 1 O = O+·(1 − O−)."""
     lib = load()
     assert lib is not None
     n, (k, f) = points.shape[0], bias.shape
@@ -435,10 +457,11 @@ def scan(points: torch.Tensor, labels: torch.Tensor, free: torch.Tensor, normals
                sum_neg=torch.empty(n), top_val=torch.empty(threads, k, g),
                top_idx=torch.empty(threads, k, g, **i32),
                loc_val=torch.empty(threads, k), loc_idx=torch.empty(threads, k, **i32),
-               values=torch.empty(threads, 4, **f64), grads=torch.empty(threads, 3, r, **f64))
+               values=torch.empty(threads, 5, **f64), grads=torch.empty(threads, 4, r, **f64))
     rc = lib.csg_scan(ctypes.c_int(n), *(_ptr(t) for t in c[:3]), ctypes.c_int(k), ctypes.c_int(f),
                       ctypes.c_int(k_pos), *(_ptr(t) for t in c[3:]), ctypes.c_float(sigma), ctypes.c_int(g),
-                      ctypes.c_float(tau), ctypes.c_int(threads), *(_ptr(t) for t in out.values()))
+                      ctypes.c_float(tau), ctypes.c_int(neg_guide), ctypes.c_int(carve), ctypes.c_int(threads),
+                      *(_ptr(t) for t in out.values()))
     if rc == -1:
         raise ValueError(f"the C scan kernel supports at most 64 faces, got {f}")
     if rc != 0:

@@ -66,11 +66,14 @@ def check_frame(samples, frame) -> None:
 
 def random_start(k_total: int, k_neg: int = 0, faces: int = 6, seed: int = 0,
                  batch: tuple[int, ...] = (), samples=None, size: tuple[float, float] = (0.05, 0.2),
-                 mode: str | None = None) -> Primitives:
+                 mode: str | None = None, neg_centers: str = "free") -> Primitives:
     """A random start for a normalised frame (`Primitives.random`: random orientations, half-sizes
     uniform in ``size``, δ = 175). With ``samples``, positive centres are random occupied samples and
-    negative centres random free ones (so every centre starts where localisation wants it);
-    without, centres are uniform in [−0.4, 0.4]³. Deterministic per ``seed``."""
+    negative centres random free ones (``neg_centers="free"``) or random occupied ones
+    (``"occupied"``, inside the geometry the positives will cover); without, centres are uniform in
+    [−0.4, 0.4]³. Deterministic per ``seed``."""
+    if neg_centers not in ("free", "occupied"):
+        raise ValueError(f"neg_centers must be 'free' or 'occupied', got {neg_centers!r}")
     p = Primitives.random(k_total, k_neg, faces, seed=seed, mode=mode, batch=batch, size=size)
     if samples is None:
         return p
@@ -78,7 +81,8 @@ def random_start(k_total: int, k_neg: int = 0, faces: int = 6, seed: int = 0,
     labels = samples.labels.cpu()
     pts = samples.points.cpu().float()
     centers = []
-    for count, mask in ((p.k_pos, labels > 0.5), (k_neg, labels <= 0.5)):
+    neg_mask = labels > 0.5 if neg_centers == "occupied" else labels <= 0.5
+    for count, mask in ((p.k_pos, labels > 0.5), (k_neg, neg_mask)):
         pool = pts[mask] if bool(mask.any()) else pts
         idx = torch.randint(len(pool), (*batch, count), generator=gen)
         centers.append(pool[idx])

@@ -37,9 +37,16 @@ from torch import Tensor
 from csglab import _cscan
 from csglab.primitives import SIGMA, Primitives, check_points, face_bias
 
-TERMS = ("sample", "surface", "overlap", "unique", "guidance", "localisation", "manhattan")
+TERMS = ("sample", "surface", "hidden", "overlap", "unique", "guidance", "localisation", "manhattan")
 """Names of the loss terms, in the order `loss_terms` returns them (then ``"total"``)."""
 KIND_FREE = 2  # csglab.sampling.KIND_FREE (kinds 0 and 1 are surface samples)
+NEG_GUIDES = ("free", "occupied", "false_positive")
+"""The negatives' guide samples (`LossWeights.neg_guide`): free ones (y = 0), occupied ones (y = 1, the
+positives' own), or the free samples the positives cover (y = 0, O+ > ½), recomputed every step."""
+GUIDANCE_FORMS = ("phi", "cvxnet")
+"""Guidance on the top-G guide samples: relu(Φ_k)² ("phi") or CvxNet's code's (1 − C_k)² ("cvxnet")."""
+CARVES = ("relu", "product")
+"""The sample loss's O during descent: the paper's relu(O+ − O−), or O+·(1 − O−) (no dead zone)."""
 
 
 @dataclass(frozen=True)
@@ -57,9 +64,13 @@ class LossWeights:
     guidance: float = 0.01
     localisation: float = 1.0
     manhattan: float = 0.0
+    hidden: float = 0.0
     tau: float = 1.0
     guidance_k: int = 20
     sigma: float = SIGMA
+    neg_guide: str = "free"
+    guidance_form: str = "phi"
+    carve: str = "relu"
 
     def __post_init__(self) -> None:
         for name in (*TERMS, "tau", "sigma"):
@@ -68,6 +79,9 @@ class LossWeights:
                 raise ValueError(f"LossWeights.{name} must be a finite number ≥ 0, got {v!r}")
         if not isinstance(self.guidance_k, int) or self.guidance_k < 1:
             raise ValueError(f"LossWeights.guidance_k must be a positive integer, got {self.guidance_k!r}")
+        for name, allowed in (("neg_guide", NEG_GUIDES), ("guidance_form", GUIDANCE_FORMS), ("carve", CARVES)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"LossWeights.{name} must be one of {allowed}, got {getattr(self, name)!r}")
 
     def total(self, terms: dict[str, Tensor]) -> Tensor:
         """Σ_t w_t · term_t."""
@@ -130,13 +144,9 @@ def _phi(normals: Tensor, bias: Tensor, delta: Tensor, x: Tensor) -> Tensor:
     return _lse((normals @ x[..., :, None])[..., 0] + bias, delta)
 
 
-def _guide_masks(labels: Tensor) -> tuple[Tensor, Tensor]:
-    occupied = labels > 0.5
-    return occupied, ~occupied
-
-
 def _scan_torch(points: Tensor, labels: Tensor, free: Tensor, normals: Tensor, bias: Tensor, delta: Tensor,
-                center: Tensor, k_pos: int, sigma: float, g: int, tau: float, chunk: int = 8192) -> Scan:
+                center: Tensor, k_pos: int, sigma: float, g: int, tau: float, neg_guide: int = 0,
+                chunk: int = 8192) -> Scan:
     """The scan by dense torch ops over chunks of points (any device). It takes `_scan_c`'s arguments;
     ``free`` and ``tau`` only serve the C kernel's fused terms, so they are unused here."""
     del free, tau
@@ -147,15 +157,11 @@ def _scan_torch(points: Tensor, labels: Tensor, free: Tensor, normals: Tensor, b
     inf = torch.tensor(float("inf"), device=dev)
     best_v = torch.full((g, k), float("inf"), device=dev)
     best_i = torch.full((g, k), -1, dtype=torch.long, device=dev)
-    gpos, gneg = _guide_masks(labels)
+    gpos = labels > 0.5
+    gneg = (~gpos, gpos, torch.zeros_like(gpos))[neg_guide]  # "false_positive": filled per chunk
     is_pos = torch.arange(k, device=dev) < k_pos
     flat_n = normals.reshape(-1, 3)
     with torch.no_grad():
-        d2 = torch.cdist(center, points).square()  # (K, N)
-        guide = torch.where(is_pos[:, None], gpos[None, :], gneg[None, :])
-        d2 = torch.where(guide, d2, inf)
-        near_v, nearest = d2.min(1)
-        nearest = torch.where(torch.isfinite(near_v), nearest, -1)
         for s in range(0, n, chunk):
             x = points[s:s + chunk]
             h = (x @ flat_n.T).reshape(len(x), k, -1) + bias
@@ -164,6 +170,8 @@ def _scan_torch(points: Tensor, labels: Tensor, free: Tensor, normals: Tensor, b
             if k_pos:
                 arg_pos[s:s + chunk] = phi[:, :k_pos].argmin(1)
                 sum_pos[s:s + chunk] = c[:, :k_pos].sum(1)
+                if neg_guide == 2:
+                    gneg[s:s + chunk] = ~gpos[s:s + chunk] & (c[:, :k_pos].amax(1) > 0.5)
             if k > k_pos:
                 arg_neg[s:s + chunk] = phi[:, k_pos:].argmin(1) + k_pos
                 sum_neg[s:s + chunk] = c[:, k_pos:].sum(1)
@@ -172,14 +180,19 @@ def _scan_torch(points: Tensor, labels: Tensor, free: Tensor, normals: Tensor, b
             cand_i = torch.cat((best_i, torch.arange(s, s + len(x), device=dev)[:, None].expand(-1, k)))
             top_v, j = cand_v.topk(min(g, len(cand_v)), dim=0, largest=False)
             best_v, best_i = top_v, cand_i.gather(0, j)
+        d2 = torch.cdist(center, points).square()  # (K, N)
+        guide = torch.where(is_pos[:, None], gpos[None, :], gneg[None, :])
+        near_v, nearest = torch.where(guide, d2, inf).min(1)
+        nearest = torch.where(torch.isfinite(near_v), nearest, -1)
     top = torch.where(torch.isfinite(best_v), best_i, -1).T.contiguous()
     return Scan(arg_pos, sum_pos, arg_neg, sum_neg, top, nearest)
 
 
 def _scan_c(points: Tensor, labels: Tensor, free: Tensor, normals: Tensor, bias: Tensor, delta: Tensor,
-            center: Tensor, k_pos: int, sigma: float, g: int, tau: float) -> Scan:
+            center: Tensor, k_pos: int, sigma: float, g: int, tau: float, neg_guide: int = 0,
+            carve: int = 0) -> Scan:
     """The scan by the fused C kernel (CPU), merging its per-thread top-G and nearest lists."""
-    o = _cscan.scan(points, labels, free, normals, bias, delta, center, k_pos, sigma, g, tau)
+    o = _cscan.scan(points, labels, free, normals, bias, delta, center, k_pos, sigma, g, tau, neg_guide, carve)
     k, f = bias.shape
     tv = o["top_val"].permute(1, 0, 2).reshape(k, -1)
     ti = o["top_idx"].permute(1, 0, 2).reshape(k, -1).long()
@@ -207,7 +220,7 @@ def scan(prims: Primitives, points: Tensor, labels: Tensor, free: Tensor, weight
     with torch.no_grad():
         p = prims.detach()
         args = (points, labels, free, p.normals, face_bias(p.normals, p.offsets, p.center), p.sharpness,
-                p.center, p.k_pos, float(w.sigma), w.guidance_k, float(w.tau))
+                p.center, p.k_pos, float(w.sigma), w.guidance_k, float(w.tau), NEG_GUIDES.index(w.neg_guide))
         use_c = backend == "c" or (backend == "auto" and points.device.type == "cpu"
                                    and _cscan.load() is not None)
         if backend not in ("auto", "c", "torch"):
@@ -216,7 +229,7 @@ def scan(prims: Primitives, points: Tensor, labels: Tensor, free: Tensor, weight
             raise ValueError("the C scan runs on CPU tensors only")
         if use_c and _cscan.load() is None:
             raise ValueError("the C scan kernel could not be built here (no C compiler with OpenMP?)")
-        return _scan_c(*args) if use_c else _scan_torch(*args)
+        return _scan_c(*args, CARVES.index(w.carve)) if use_c else _scan_torch(*args)
 
 
 def _masked_mean(v: Tensor, mask: Tensor) -> Tensor:
@@ -231,15 +244,16 @@ def _set_terms(normals: Tensor, offsets: Tensor, center: Tensor, delta: Tensor, 
     bias = face_bias(normals, offsets, center)
     n = x.shape[0]
 
-    parts = {t: [] for t in TERMS[2:]}
+    parts = {t: [] for t in TERMS[3:]}
+    n_free = free.sum().clamp(min=1)
     if sc.fused is not None:  # the C kernel's values and exact gradients (csglab._cscan)
-        (v_free, v_surf, v_opos, v_oneg), grads = sc.fused["values"], sc.fused["grads"]
-        n_free = free.sum().clamp(min=1)
+        (v_free, v_surf, v_opos, v_oneg, v_hid), grads = sc.fused["values"], sc.fused["grads"]
         n_surf = (~free).sum().clamp(min=1)
         terms = {}
         for name, value, grad, count in (("sample", v_free, grads[0], n_free),
                                          ("surface", v_surf, grads[1], n_surf),
-                                         ("overlap", v_opos + v_oneg, grads[2], n)):
+                                         ("overlap", v_opos + v_oneg, grads[2], n),
+                                         ("hidden", v_hid, grads[3], n_free)):
             terms[name] = _Precomputed.apply(value / count, *(g / count for g in grad), normals, bias, delta)
         del parts["overlap"]
     else:
@@ -247,10 +261,13 @@ def _set_terms(normals: Tensor, offsets: Tensor, center: Tensor, delta: Tensor, 
             return _indicator(_phi(normals[arg], bias[arg], delta[arg], x), w.sigma)
 
         occ = winner_c(sc.arg_pos)
+        hidden = occ.sum() * 0
         if k > k_pos:
-            occ = torch.relu(occ - winner_c(sc.arg_neg))
+            c_neg = winner_c(sc.arg_neg)
+            hidden = (occ.square() * (free & (y <= 0.5) & (c_neg.detach() > 0.5))).sum() / n_free
+            occ = occ * (1 - c_neg) if w.carve == "product" else torch.relu(occ - c_neg)
         err = (occ - y).square()
-        terms = {"sample": _masked_mean(err, free), "surface": _masked_mean(err, ~free)}
+        terms = {"sample": _masked_mean(err, free), "surface": _masked_mean(err, ~free), "hidden": hidden}
 
     for lo, hi, sums in ((0, k_pos, sc.sum_pos), (k_pos, k, sc.sum_neg)):
         if hi == lo:
@@ -266,7 +283,8 @@ def _set_terms(normals: Tensor, offsets: Tensor, center: Tensor, delta: Tensor, 
         ok = top >= 0
         xt = x[top.clamp(min=0)]  # (Ks, G, 3)
         phi = _phi(normals[sl, None], bias[sl, None], delta[sl, None], xt)
-        g = (torch.relu(phi).square() * ok).sum(1) / ok.sum(1).clamp(min=1)
+        miss = 1 - _indicator(phi, w.sigma) if w.guidance_form == "cvxnet" else torch.relu(phi)
+        g = (miss.square() * ok).sum(1) / ok.sum(1).clamp(min=1)
         parts["guidance"].append(g.mean())
         near = sc.nearest[sl]
         d2 = (center[sl] - x[near.clamp(min=0)]).square().sum(-1) * (near >= 0)

@@ -25,25 +25,31 @@ def reference_terms(prims: Primitives, points: Tensor, labels: Tensor, kind: Ten
     phi = smooth_max(halfspaces(prims, points), prims.sharpness)  # (N, K)
     c = torch.sigmoid(-w.sigma * phi)
     kp = prims.k_pos
-    occ = c[:, :kp].amax(1)
-    if prims.k_neg:
-        occ = torch.relu(occ - c[:, kp:].amax(1))
-    err = (occ - labels).square()
+    occ_pos = c[:, :kp].amax(1)  # O+
+    occ = occ_pos
     free = kind == KIND_FREE
-    terms = {"sample": err[free].mean() if free.any() else err.sum() * 0,
-             "surface": err[~free].mean() if (~free).any() else err.sum() * 0}
-    for t in TERMS[2:]:
-        terms[t] = 0.0
     occupied = labels > 0.5
-    for sl, guide in ((slice(0, kp), occupied), (slice(kp, None), ~occupied)):
+    terms = {t: c.sum() * 0 for t in TERMS}
+    if prims.k_neg:
+        occ_neg = c[:, kp:].amax(1)  # O−
+        occ = occ_pos * (1 - occ_neg) if w.carve == "product" else torch.relu(occ_pos - occ_neg)
+        hidden = free & ~occupied & (occ_neg.detach() > 0.5)  # free space a negative hides
+        terms["hidden"] = (occ_pos.square() * hidden).sum() / free.sum().clamp(min=1)
+    err = (occ - labels).square()
+    terms["sample"] = err[free].mean() if free.any() else err.sum() * 0
+    terms["surface"] = err[~free].mean() if (~free).any() else err.sum() * 0
+    neg_guide = {"free": ~occupied, "occupied": occupied,
+                 "false_positive": ~occupied & (occ_pos.detach() > 0.5)}[w.neg_guide]
+    for sl, guide in ((slice(0, kp), occupied), (slice(kp, None), neg_guide)):
         if c[:, sl].shape[1] == 0:
             continue
         terms["overlap"] = terms["overlap"] + torch.relu(c[:, sl].sum(1) - w.tau).square().mean()
         terms["unique"] = terms["unique"] + prims.offsets[sl].square().mean()
         if guide.any():
             g = min(w.guidance_k, int(guide.sum()))
-            top = (-phi[guide][:, sl]).topk(g, dim=0).values  # (G, Ks): −Φ of the G smallest Φ_k
-            terms["guidance"] = terms["guidance"] + torch.relu(-top).square().mean(0).mean()
+            top = -(-phi[guide][:, sl]).topk(g, dim=0).values  # (G, Ks): the G smallest Φ_k
+            miss = 1 - torch.sigmoid(-w.sigma * top) if w.guidance_form == "cvxnet" else torch.relu(top)
+            terms["guidance"] = terms["guidance"] + miss.square().mean(0).mean()
             d2 = torch.cdist(prims.center[sl], points[guide]).square()
             terms["localisation"] = terms["localisation"] + d2.min(1).values.mean()
         terms["manhattan"] = terms["manhattan"] + (1 - prims.normals[sl].square().amax(-1)).mean()

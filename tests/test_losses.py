@@ -39,6 +39,47 @@ def test_fast_matches_reference_values_and_gradients(backend, shape):
     assert torch.allclose(g_fast, g_ref, rtol=1e-3, atol=1e-6)
 
 
+READINGS = {
+    "R1 occupied guides, tau 2": LossWeights(neg_guide="occupied", tau=2.0),
+    "R2 false-positive guides": LossWeights(neg_guide="false_positive"),
+    "cvxnet guidance": LossWeights(guidance_form="cvxnet"),
+    "product carve + hidden": LossWeights(carve="product", hidden=0.5),
+    "relu + hidden + R2": LossWeights(hidden=0.3, neg_guide="false_positive", tau=2.0),
+}
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("reading", list(READINGS))
+def test_readings_for_negatives_match_reference(backend, reading):
+    """Every reading of the terms for negatives (`LossWeights` neg_guide, guidance_form, carve,
+    hidden, tau): the fast values and gradients equal the dense formulas."""
+    p, x, y, kind = _problem(9, 4, 6, n=3000, seed=3)
+    w = READINGS[reading]
+    fast, g_fast = _grads(p, lambda q: loss_terms(q, x, y, kind, w, backend=backend))
+    ref, g_ref = _grads(p, lambda q: reference_terms(q, x, y, kind, w))
+    for name in (*TERMS, "total"):
+        assert fast[name] == pytest.approx(ref[name], rel=1e-4, abs=1e-7), name
+    assert torch.allclose(g_fast, g_ref, rtol=1e-3, atol=1e-6)
+    if w.hidden:
+        assert float(ref["hidden"]) > 0  # the problem has free samples under a negative
+
+
+def test_false_positive_guides_are_free_samples_the_positives_cover():
+    """R2: a negative's guide samples are free (y = 0) samples inside the positives (O+ > 1/2)."""
+    from csglab.losses import scan
+
+    box = Primitives.cuboid([0, 0, 0], [0.6, 0.6, 0.6], sharpness=299.0)
+    neg = Primitives.cuboid([0.5, 0.5, 0.5], [0.1, 0.1, 0.1], sharpness=299.0)
+    p = box - neg
+    x = torch.tensor([[0.1, 0.1, 0.1], [0.2, 0.0, 0.0], [0.9, 0.9, 0.9], [0.0, 0.1, 0.0]])
+    y = torch.tensor([0.0, 1.0, 0.0, 0.0])  # 0 and 3: free but covered; 2 free, not covered
+    free = torch.ones(4, dtype=torch.bool)
+    for backend in BACKENDS:
+        sc = scan(p, x, y, free, LossWeights(neg_guide="false_positive", guidance_k=4), backend=backend)
+        assert sorted(i for i in sc.top[1].tolist() if i >= 0) == [0, 3], backend
+        assert int(sc.nearest[1]) == 0, backend  # the covered free sample nearest to the negative
+
+
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_far_blocks_skipped_exactly(backend):
     """Spatially ordered points over a wide box, small primitives: most blocks of points are far from
