@@ -135,8 +135,8 @@ def summarise(runs: list[dict]) -> dict:
                 d = [r["absrel"] - by_key[(r["frame"], r["seed"], *ctrl, "control")]["absrel"] for r in rs
                      if (r["frame"], r["seed"], *ctrl, "control") in by_key]
                 if d:
-                    row[f"vs_{ctrl[0]}_{ctrl[1]}"] = {"mean_diff": float(np.mean(d)), "wins": int(np.sum(np.array(d) < 0)),
-                                                      "of": len(d), "what": label}
+                    row[f"vs_{ctrl[0]}_{ctrl[1]}"] = {"mean_diff": float(np.mean(d)), "of": len(d),
+                                                      "wins": int(np.sum(np.array(d) < 0)), "what": label}
         out[f"{reading} ({k},{kn})"] = row
     return out
 
@@ -155,7 +155,8 @@ def main(argv: list[str] | None = None) -> int:
     readings = args.readings.split(",")
     for r in readings:
         if r not in READINGS:
-            print(f"bench_negatives: unknown reading {r!r}; choose from {', '.join(READINGS)}", file=sys.stderr)
+            print(f"bench_negatives: unknown reading {r!r}; choose from {', '.join(READINGS)}",
+                  file=sys.stderr)
             return 2
     size = tuple(int(v) for v in args.size.lower().split("x"))
     from csglab.data import list_samples, load_real_frame

@@ -460,8 +460,8 @@ def scan(points: torch.Tensor, labels: torch.Tensor, free: torch.Tensor, normals
                values=torch.empty(threads, 5, **f64), grads=torch.empty(threads, 4, r, **f64))
     rc = lib.csg_scan(ctypes.c_int(n), *(_ptr(t) for t in c[:3]), ctypes.c_int(k), ctypes.c_int(f),
                       ctypes.c_int(k_pos), *(_ptr(t) for t in c[3:]), ctypes.c_float(sigma), ctypes.c_int(g),
-                      ctypes.c_float(tau), ctypes.c_int(neg_guide), ctypes.c_int(carve), ctypes.c_int(threads),
-                      *(_ptr(t) for t in out.values()))
+                      ctypes.c_float(tau), ctypes.c_int(neg_guide), ctypes.c_int(carve),
+                      ctypes.c_int(threads), *(_ptr(t) for t in out.values()))
     if rc == -1:
         raise ValueError(f"the C scan kernel supports at most 64 faces, got {f}")
     if rc != 0:

@@ -79,7 +79,8 @@ class LossWeights:
                 raise ValueError(f"LossWeights.{name} must be a finite number ≥ 0, got {v!r}")
         if not isinstance(self.guidance_k, int) or self.guidance_k < 1:
             raise ValueError(f"LossWeights.guidance_k must be a positive integer, got {self.guidance_k!r}")
-        for name, allowed in (("neg_guide", NEG_GUIDES), ("guidance_form", GUIDANCE_FORMS), ("carve", CARVES)):
+        choices = (("neg_guide", NEG_GUIDES), ("guidance_form", GUIDANCE_FORMS), ("carve", CARVES))
+        for name, allowed in choices:
             if getattr(self, name) not in allowed:
                 raise ValueError(f"LossWeights.{name} must be one of {allowed}, got {getattr(self, name)!r}")
 
@@ -192,7 +193,8 @@ def _scan_c(points: Tensor, labels: Tensor, free: Tensor, normals: Tensor, bias:
             center: Tensor, k_pos: int, sigma: float, g: int, tau: float, neg_guide: int = 0,
             carve: int = 0) -> Scan:
     """The scan by the fused C kernel (CPU), merging its per-thread top-G and nearest lists."""
-    o = _cscan.scan(points, labels, free, normals, bias, delta, center, k_pos, sigma, g, tau, neg_guide, carve)
+    o = _cscan.scan(points, labels, free, normals, bias, delta, center, k_pos, sigma, g, tau,
+                    neg_guide, carve)
     k, f = bias.shape
     tv = o["top_val"].permute(1, 0, 2).reshape(k, -1)
     ti = o["top_idx"].permute(1, 0, 2).reshape(k, -1).long()
