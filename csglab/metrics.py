@@ -10,24 +10,43 @@ scores: relative error |0 − d|/d = 1 and normal angle arccos(0) = 90°.
 * ``normal_mean``, ``normal_median``: angle in degrees between rendered and GT normals over the pixels
   of V with a GT normal (the frame's ``normals``, else `csglab.sampling.gt_normals`, image gradients of
   the point cloud).
-* Occlusion-aware distance (Kluger et al. 2021, "Cuboids Revisited"), for each observed point y (the
-  back-projected pixel of V):  d_OA(y) = max(d_near(y), d_occ(y)), with d_near the distance from y to
-  the nearest primitive surface and d_occ the distance from y to the primitive surface that occludes it
-  from the camera. Kluger et al. compute both in closed form for cuboids; for smoothed convex polytopes
-  under CSG we adapt both:
+* Occlusion-aware distance (Kluger et al. 2021, "Cuboids Revisited"; their code's
+  `cuboid_occlusion_batched`, `count_inliers_batched`, `calc_auc_values_np`), for each observed point y
+  (the back-projected pixel of V): d_OA(y) = max(d_near(y), d_occ(y)), with d_near the distance from y to
+  the nearest surface and d_occ the largest, over the faces that the line from y towards the camera
+  crosses, of the straight-line distance from y to that face (0 where it crosses none). Kluger et al.
+  compute both in closed form for cuboids (per cuboid, on its 6 face rectangles; min over cuboids for
+  d_near, max for d_occ). For smoothed convex polytopes under CSG we adapt both:
     - d_near: the surface {sdf = 0} is meshed by marching cubes on a narrow band (`surface_mesh`: a
       coarse grid certifies, by the SDF's 1-Lipschitz bound, which blocks cannot hold surface; only the
       others are sampled at full resolution) over the observed points' box padded by ``pad``; d_near is
       the exact point-to-triangle distance to that mesh (the triangles near y, by a k-d tree on their
       centroids). Error ≈ the grid's interpolation error, well under one voxel on faces.
-    - d_occ: the occluder is read from the rendering. y lies on the camera ray of its own pixel; the
-      first surface along that ray is the rendered hit at ray length t̂ = d̂·|r|, r = ((u − cx)/fx,
-      (v − cy)/fy, 1). If t̂ < |y| the hit occludes y and d_occ = |y| − t̂ (the distance from y to the
-      occluding point, along the ray); else (or on a miss) d_occ = 0. Of all occluding surfaces the
-      first hit is the farthest from y, so this is the max over occluders.
-  ``oa_mean`` / ``oa_median`` pool d_OA over V; ``auc_50/20/10/5`` are the areas under the curve
+    - d_occ (``mode="kluger"``, the default): a face is a face-label patch of the CSG surface (triple
+      (face i, positive j, negative k), `csglab.csg.face_triples`). The segment from y to the camera o
+      is crossed where it meets a face polygon of a sharp polytope, x = y + λ(o − y) with
+      λ = −h_i(y)/(n_i·(o − y)) ∈ (0, 1] and every other halfspace of that polytope ≤ 0 at x, and x lies
+      on the CSG surface (|sdf(x)| ≤ log(f)/δ: buried or carved-away faces do not occlude). The
+      crossing's face is (i, k, none) on positive k, (i, j, k) on negative k carving positive j (the
+      label `face_triples` gives x); the distance from y to it is the exact distance to
+      the mesh triangles carrying that label, capped by |y − x| (x is on the face). For
+      disjoint sharp cuboids this is Kluger et al.'s formula (tests/kluger_reference.py checks it to 1.5
+      grid cells). Differences: Kluger's line is a half-line (λ > 0 unbounded: faces behind the camera
+      count) and accepts intersections up to 1 cm outside a face rectangle; ours is the segment to the
+      camera, exactly.
+    - d_occ (``mode="ray"``, the kit's earlier definition): the occluder is read from the rendering.
+      y lies on the camera ray of its own pixel; the first surface along that ray is the rendered hit at
+      ray length t̂ = d̂·|r|, r = ((u − cx)/fx, (v − cy)/fy, 1). If t̂ < |y| the hit occludes y and
+      d_occ = |y| − t̂ (along the ray), else (or on a miss) 0. This is larger than Kluger's by up to
+      1/cos θ on a surface seen at angle θ from its normal (a floor raised 3 cm, seen at grazing
+      angles, scores several times worse on the floor pixels).
+  ``oa_mean`` / ``oa_median`` pool d_OA over V; ``auc_50/20/10/5`` are the areas under the recall curve
   F(x) = fraction of points with d_OA < x on [0, τ], normalised by τ (τ = 0.5, 0.2, 0.1, 0.05 m), which in
-  closed form is mean(max(0, 1 − d_OA/τ)).
+  closed form is mean(max(0, 1 − d_OA/τ)) (Kluger's trapezoids on the sorted distances differ by
+  O(1/|V|)). Over a data set, `aggregate` pools as Kluger et al. report.
+  **Reading the paper's Table auc_NYU:** its mean and median are in metres although the header says cm
+  (0.134 is 13.4 cm), and "AUC_n, the fraction of points within n cm" describes the recall F(n), not
+  the area under F on [0, n] that it reports (AUC_n ≤ F(n)).
 * ``seg_acc``: pixels sharing a face-label triple (face i, positive j, negative k) form a region; each
   region takes its majority GT label; the fraction of labelled GT pixels (label > 0) whose region's label
   is theirs. Labelled pixels the rendering misses count as wrong. None without GT labels.
@@ -48,14 +67,14 @@ from scipy.optimize import linprog
 from scipy.spatial import cKDTree
 from skimage.measure import marching_cubes
 
-from csglab.csg import max_face_labels
+from csglab.csg import CSGEvaluator, max_face_labels
 from csglab.data import RGBDFrame
 from csglab.primitives import Primitives, face_bias
-from csglab.render import CSGEvaluator, Rendering, bounding_spheres, render
+from csglab.render import Rendering, bounding_spheres, render
 from csglab.sampling import Normalisation, backproject, gt_normals
 
-__all__ = ["AUC_THRESHOLDS", "KEYS", "evaluate", "score", "absrel", "normal_angles", "oa_distances",
-           "auc", "seg_acc", "neg_per_pos", "surface_mesh", "point_mesh_distance"]
+__all__ = ["AUC_THRESHOLDS", "KEYS", "OA_MODES", "evaluate", "score", "aggregate", "absrel", "normal_angles",
+           "oa_distances", "auc", "seg_acc", "neg_per_pos", "surface_mesh", "point_mesh_distance"]
 
 AUC_THRESHOLDS = {"auc_50": 0.5, "auc_20": 0.2, "auc_10": 0.1, "auc_5": 0.05}
 """AUC keys and their thresholds τ in metres."""
@@ -163,28 +182,127 @@ def point_mesh_distance(points: np.ndarray, verts: np.ndarray, faces: np.ndarray
     return np.linalg.norm(p - q, axis=-1).reshape(len(points), k).min(1)
 
 
-def oa_distances(frame: RGBDFrame, rendering: Rendering, prims: Primitives,
-                 normalisation: Normalisation | None = None, resolution: int = 160, pad: float = 0.05
-                 ) -> np.ndarray:
-    """The occlusion-aware distance d_OA = max(d_near, d_occ) in metres of every valid pixel's point,
-    row-major (see the module docstring). ``pad`` (normalised units) widens the meshed box."""
-    _check(frame, rendering)
-    norm = normalisation or Normalisation(center=np.zeros(3), scale=1.0)
-    pts = backproject(frame.depth, frame.camera)[frame.valid].astype(np.float64)
-    pn = norm.to_normalised(pts)
+OA_MODES = ("kluger", "ray")
+"""`oa_distances` modes: Kluger et al.'s straight-line occluded distance (default) or along the ray."""
+
+
+def _surface_and_near(prims: Primitives, pn: np.ndarray, resolution: int, pad: float
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The narrow-band mesh around the points pn (N, 3, normalised) and d_near (normalised units)."""
     box = np.stack((pn.min(0) - pad, pn.max(0) + pad))
     verts, faces = surface_mesh(prims, box, resolution)
     if len(faces):
-        d_near = point_mesh_distance(pn, verts, faces) / norm.scale
-    else:  # no surface near the scene: fall back on |sdf|, a lower bound of the distance
-        ev = CSGEvaluator(prims.detach().to("cpu", torch.float32))
-        with torch.no_grad():
-            d_near = np.abs(ev.sdf(torch.from_numpy(pn.astype(np.float32)), 65_536).numpy()) / norm.scale
+        return verts, faces, point_mesh_distance(pn, verts, faces)
+    # no surface near the scene: fall back on |sdf|, a lower bound of the distance
+    ev = CSGEvaluator(prims.detach().to("cpu", torch.float32))
+    with torch.no_grad():
+        return verts, faces, np.abs(ev.sdf(torch.from_numpy(pn.astype(np.float32)), 65_536).numpy())
+
+
+def _label_codes(triples: torch.Tensor | np.ndarray, faces: int, k_pos: int) -> np.ndarray:
+    """One integer per face-label triple (i, j, k): i + f·(j + K+·(k + 1))."""
+    t = np.asarray(triples, dtype=np.int64)
+    return t[:, 0] + faces * (t[:, 1] + k_pos * (t[:, 2] + 1))
+
+
+def _polytope_crossings(p: Primitives, pn: np.ndarray, origin: np.ndarray, chunk: int = 8192
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Where the segments from the points pn (N, 3) to the camera ``origin`` cross a face polygon of a
+    (sharp) polytope, positives and negatives alike: (point index (M,), crossing points (M, 3),
+    primitive index (M,), face index (M,)). Face i of primitive k is crossed at y + λ(o − y),
+    λ = −h_i(y)/(n_i·(o − y)) ∈ (0, 1], when every other halfspace of k is ≤ 0 there. Bounding spheres
+    skip far pairs."""
+    normals, bias = p.normals.numpy(), face_bias(p.normals, p.offsets, p.center).numpy()  # (K, f, 3), (K, f)
+    try:
+        centres, radii = (t.numpy().astype(np.float64) for t in bounding_spheres(p._replace(k_neg=0)))
+    except ValueError:  # an unbounded polytope: test every pair
+        centres, radii = p.center.numpy(), np.full(p.k_total, np.inf)
+    idx, pts, owner, face = [], [], [], []
+    for s in range(0, len(pn), chunk):
+        y = pn[s:s + chunk]
+        v = origin - y  # (n, 3)
+        w = centres[None] - y[:, None]  # (n, K, 3)
+        lam = np.clip(np.einsum("nkc,nc->nk", w, v) / np.maximum((v * v).sum(1), 1e-30)[:, None], 0, 1)
+        gap = np.linalg.norm(w - lam[..., None] * v[:, None], axis=-1)
+        n_i, k_i = np.nonzero(gap <= radii[None] * (1 + 1e-9) + 1e-9)
+        hy = np.einsum("mfc,mc->mf", normals[k_i], y[n_i]) + bias[k_i]  # (m, f)
+        hv = np.einsum("mfc,mc->mf", normals[k_i], v[n_i])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lam_f = -hy / hv  # (m, f)
+        ok = np.isfinite(lam_f) & (lam_f > 0) & (lam_f <= 1)
+        other = hy[:, None, :] + np.where(ok, lam_f, 0)[..., None] * hv[:, None, :]  # (m, f, f)
+        ok &= other.max(-1) <= 1e-7
+        m, f = np.nonzero(ok)
+        idx.append(s + n_i[m])
+        pts.append(y[n_i[m]] + lam_f[m, f, None] * v[n_i[m]])
+        owner.append(k_i[m])
+        face.append(f)
+    return (np.concatenate(idx), np.concatenate(pts).reshape(-1, 3), np.concatenate(owner),
+            np.concatenate(face))
+
+
+def _kluger_occluded(prims: Primitives, pn: np.ndarray, origin: np.ndarray, verts: np.ndarray,
+                     faces: np.ndarray) -> np.ndarray:
+    """d_occ (normalised units) in Kluger et al.'s sense: the largest, over the surface faces that the
+    segment from y to the camera crosses, of the straight-line distance from y to that face (module
+    docstring)."""
+    p = prims.detach().to("cpu", torch.float64)
+    idx, cross, owner, face = _polytope_crossings(p, pn, origin)
+    d_occ = np.zeros(len(pn))
+    if not len(idx):
+        return d_occ
+    ev = CSGEvaluator(prims.detach().to("cpu", torch.float32))
+    with torch.no_grad():
+        c32 = torch.from_numpy(cross.astype(np.float32))
+        on = np.abs(ev.sdf(c32, 65_536).numpy()) <= math.log(p.faces) / p.sharpness.numpy()[owner] + 1e-5
+        idx, cross, face, owner = idx[on], cross[on], face[on], owner[on]
+        if not len(idx):
+            return d_occ
+        # The crossed face's label: (i, k, none) on positive k; (i, the positive it carves, k) on negative k.
+        j = ev.surface(c32[torch.from_numpy(on)])[1][:, 1].numpy()
+        neg = owner >= p.k_pos
+        triples = np.stack((face, np.where(neg, j, owner), np.where(neg, owner - p.k_pos, -1)), 1)
+        code = _label_codes(triples, p.faces, p.k_pos)
+        tri_code = (_label_codes(ev.surface(torch.from_numpy(verts[faces].mean(1).astype(np.float32)))[1],
+                                 p.faces, p.k_pos) if len(faces) else np.zeros(0, np.int64))
+    dist = np.linalg.norm(pn[idx] - cross, axis=-1)  # fallback: the crossing itself (an upper bound)
+    order = np.argsort(tri_code, kind="stable")
+    starts = np.searchsorted(tri_code[order], code, side="left")
+    ends = np.searchsorted(tri_code[order], code, side="right")
+    for c in np.unique(code):
+        sel = code == c
+        lo, hi = starts[sel][0], ends[sel][0]
+        if hi > lo:
+            # x is on its face, so the distance to the face is at most |y − x|
+            dist[sel] = np.minimum(dist[sel], point_mesh_distance(pn[idx[sel]], verts, faces[order[lo:hi]]))
+    np.maximum.at(d_occ, idx, dist)
+    return d_occ
+
+
+def oa_distances(frame: RGBDFrame, rendering: Rendering, prims: Primitives,
+                 normalisation: Normalisation | None = None, resolution: int = 160, pad: float = 0.05,
+                 mode: str = "kluger") -> np.ndarray:
+    """The occlusion-aware distance d_OA = max(d_near, d_occ) in metres of every valid pixel's point,
+    row-major (module docstring; paper Sec. "Evaluating a Primitive Representation", after Kluger et
+    al. 2021). ``mode`` "kluger": d_occ is the straight-line distance from y to the occluding face;
+    "ray": |y| − t̂ along the pixel's ray, from ``rendering``. ``pad`` (normalised units) widens the
+    meshed box."""
+    _check(frame, rendering)
+    if mode not in OA_MODES:
+        raise ValueError(f"oa mode must be one of {OA_MODES}, got {mode!r}")
+    norm = normalisation or Normalisation(center=np.zeros(3), scale=1.0)
+    pts = backproject(frame.depth, frame.camera)[frame.valid].astype(np.float64)
+    pn = norm.to_normalised(pts)
+    verts, faces, d_near = _surface_and_near(prims, pn, resolution, pad)
+    if mode == "kluger":
+        origin = norm.to_normalised(np.zeros((1, 3)))[0]
+        d_occ = _kluger_occluded(prims, pn, origin, verts, faces) / norm.scale
+        return np.maximum(d_near / norm.scale, d_occ)
     ray_len = np.linalg.norm(frame.camera.rays(), axis=-1)[frame.valid]
     hit = rendering.mask[frame.valid]
     t_hat = rendering.depth[frame.valid] * ray_len
     d_occ = np.where(hit, np.maximum(np.linalg.norm(pts, axis=-1) - t_hat, 0.0), 0.0)
-    return np.maximum(d_near, d_occ)
+    return np.maximum(d_near / norm.scale, d_occ)
 
 
 def auc(distances: np.ndarray, tau: float) -> float:
@@ -237,12 +355,14 @@ def neg_per_pos(prims: Primitives, min_radius: float = 1e-6) -> float:
 
 
 def evaluate(frame: RGBDFrame, rendering: Rendering, prims: Primitives | None = None,
-             normalisation: Normalisation | None = None, oa_resolution: int = 160) -> dict:
+             normalisation: Normalisation | None = None, oa_resolution: int = 160,
+             oa_mode: str = "kluger") -> dict:
     """Every metric of the module docstring as a JSON-ready dict (keys `KEYS`; distances in metres).
 
     ``rendering`` must be at the frame's size (`csglab.render.render` of ``prims`` with the frame's
     camera and ``normalisation``). Without ``prims`` the keys that need the primitives (auc_*, oa_*,
-    face_label_bound, neg_per_pos) are None; without GT labels seg_acc is None."""
+    face_label_bound, neg_per_pos) are None; without GT labels seg_acc is None. ``oa_mode``: see
+    `oa_distances`."""
     _check(frame, rendering)
     angles = normal_angles(frame, rendering)
     hit_faces = rendering.faces[rendering.mask].reshape(-1, 3)
@@ -259,7 +379,7 @@ def evaluate(frame: RGBDFrame, rendering: Rendering, prims: Primitives | None = 
     if prims is not None:
         if prims.batch_shape:
             raise ValueError(f"evaluate scores one primitive set, got batch shape {prims.batch_shape}")
-        d = oa_distances(frame, rendering, prims, normalisation, oa_resolution)
+        d = oa_distances(frame, rendering, prims, normalisation, oa_resolution, mode=oa_mode)
         out.update({key: auc(d, tau) for key, tau in AUC_THRESHOLDS.items()})
         out.update(oa_mean=float(d.mean()), oa_median=float(np.median(d)),
                    face_label_bound=max_face_labels(prims.faces, prims.k_pos, prims.k_neg),
@@ -268,7 +388,24 @@ def evaluate(frame: RGBDFrame, rendering: Rendering, prims: Primitives | None = 
 
 
 def score(prims: Primitives, frame: RGBDFrame, normalisation: Normalisation | None = None,
-          **render_kw) -> tuple[dict, Rendering]:
+          oa_mode: str = "kluger", **render_kw) -> tuple[dict, Rendering]:
     """Render ``prims`` from the frame's camera at its size and `evaluate`: (metrics, rendering)."""
     r = render(prims, frame.camera, frame.height, frame.width, normalisation=normalisation, **render_kw)
-    return evaluate(frame, r, prims, normalisation), r
+    return evaluate(frame, r, prims, normalisation, oa_mode=oa_mode), r
+
+
+def aggregate(distances: list[np.ndarray]) -> dict:
+    """Data-set OA metrics from each frame's d_OA (`oa_distances`, metres), as Kluger et al.'s
+    evaluate.py reports them: ``auc_50/20/10/5`` = `auc` of all points of all frames pooled;
+    ``oa_mean`` = the mean over frames of each frame's mean d_OA; ``oa_median`` = the median of all
+    points pooled (Kluger reports no median; the paper's Table auc_NYU does, in metres though its
+    header says cm); ``n_frames``, ``n_points``."""
+    if not isinstance(distances, (list, tuple)) or not distances:
+        raise ValueError("aggregate needs a non-empty list of per-frame distance arrays")
+    frames = [np.asarray(d, dtype=np.float64).reshape(-1) for d in distances]
+    if any(len(d) == 0 for d in frames):
+        raise ValueError("aggregate: a frame has no distances (no valid pixel)")
+    pooled = np.concatenate(frames)
+    return {**{key: auc(pooled, tau) for key, tau in AUC_THRESHOLDS.items()},
+            "oa_mean": float(np.mean([d.mean() for d in frames])), "oa_median": float(np.median(pooled)),
+            "n_frames": len(frames), "n_points": int(len(pooled))}

@@ -1,8 +1,11 @@
-"""Metrics: AbsRel / normals of exact renderings, the occlusion-aware distance against the exact cuboid
-formula (Kluger et al. 2021), SegAcc, face counts and Neg_per_pos on hand-made cases."""
+"""Metrics: AbsRel / normals of exact renderings, the occlusion-aware distance against Kluger et al.'s
+cuboid formula (tests/kluger_reference.py) and the exact ray formula, SegAcc, face counts and
+Neg_per_pos on hand-made cases."""
 
 import numpy as np
 import pytest
+from kluger_reference import box_frame as _box_frame
+from kluger_reference import cuboid_oa, ray_box
 
 from csglab import Primitives
 from csglab.data import Camera, RGBDFrame
@@ -16,29 +19,13 @@ GT_BOXES = [((0, 0, 4.25), (8, 6, 0.5)), ((0, 1.45, 2.5), (8, 0.3, 3.0)), ((-0.5
 FIT_BOXES = [((0, 0, 4.1), (8, 6, 0.4)), ((0, 1.5, 2.4), (8, 0.3, 3.0)), ((-0.3, 0.2, 2.2), (0.7, 0.7, 0.9))]
 
 
-def ray_box(rays: np.ndarray, boxes) -> np.ndarray:
-    """Ray length to the first box along unit rays from the origin (inf on a miss), slab test."""
-    t_best = np.full(len(rays), np.inf)
-    for c, s in boxes:
-        lo, hi = np.subtract(c, np.divide(s, 2)), np.add(c, np.divide(s, 2))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ta, tb = lo / rays, hi / rays
-        t0, t1 = np.nanmax(np.minimum(ta, tb), 1), np.nanmin(np.maximum(ta, tb), 1)
-        t_best = np.where((t1 >= t0) & (t0 > 0), np.minimum(t_best, t0), t_best)
-    return t_best
-
-
 def box_frame(boxes) -> RGBDFrame:
-    r = CAM.rays().reshape(-1, 3).astype(np.float64)
-    unit = r / np.linalg.norm(r, axis=1, keepdims=True)
-    depth = (ray_box(unit, boxes) * unit[:, 2]).reshape(CAM.height, CAM.width)
-    ok = np.isfinite(depth)
-    labels = np.zeros(depth.shape, np.int32)
-    return RGBDFrame(np.zeros((*depth.shape, 3), np.uint8), np.where(ok, depth, 0), ok, CAM, labels=labels)
+    return _box_frame(boxes, CAM)
 
 
-def exact_oa(frame: RGBDFrame, boxes) -> np.ndarray:
-    """Kluger et al.'s occlusion-aware distance for sharp cuboids, in closed form."""
+def exact_ray_oa(frame: RGBDFrame, boxes) -> np.ndarray:
+    """The ray variant (``mode="ray"``) for disjoint axis-aligned boxes in closed form: d_near by the
+    exact box SDF, d_occ = |y| − (ray length to the first box along y's ray)."""
     y = backproject(frame.depth, CAM)[frame.valid].astype(np.float64)
     d_near = np.full(len(y), np.inf)
     for c, s in boxes:  # exact box SDF; the boxes are disjoint, so |sdf| is the distance to the union
@@ -73,21 +60,23 @@ def test_absrel_and_normals_of_the_ground_truth_are_zero_and_misses_count_as_err
     assert evaluate(frame, miss)["normal_median"] == pytest.approx(90.0)
 
 
-def test_occlusion_aware_distance_matches_the_exact_cuboid_formula():
+def test_occlusion_aware_distance_matches_kluger_and_the_exact_ray_formula():
     gt = box_frame(GT_BOXES)
     norm = normalise(backproject(gt.depth, CAM)[gt.valid])
     prims = boxes_to_prims(FIT_BOXES, norm)
     r = render(prims, CAM, normalisation=norm)
-    mine = oa_distances(gt, r, prims, norm, resolution=160)
-    exact = exact_oa(gt, FIT_BOXES)
-    voxel = 1.0 / (160 * norm.scale)  # metres
-    err = np.abs(mine - exact)
-    assert err.max() < 1.5 * voxel and err.mean() < 0.1 * voxel
-    assert (exact > 0.05).mean() > 0.3  # the fit is off enough for occlusion to matter
-    m = evaluate(gt, r, prims, norm)
-    for key, tau in (("auc_50", 0.5), ("auc_10", 0.1), ("auc_5", 0.05)):
-        assert m[key] == pytest.approx(np.mean(np.maximum(0, 1 - exact / tau)), abs=0.01)
-    assert m["oa_mean"] == pytest.approx(exact.mean(), abs=0.2 * voxel)
+    y = backproject(gt.depth, CAM)[gt.valid].astype(np.float64)
+    voxel = 1.0 / (160 * norm.scale)  # metres (the meshed box is about one normalised unit wide)
+    for mode, exact in (("kluger", cuboid_oa(y, [(c, s, None) for c, s in FIT_BOXES])),
+                        ("ray", exact_ray_oa(gt, FIT_BOXES))):
+        mine = oa_distances(gt, r, prims, norm, resolution=160, mode=mode)
+        err = np.abs(mine - exact)
+        assert err.max() < 1.5 * voxel and err.mean() < 0.1 * voxel, mode
+        assert (exact > 0.05).mean() > 0.3  # the fit is off enough for occlusion to matter
+        m = evaluate(gt, r, prims, norm, oa_mode=mode)
+        for key, tau in (("auc_50", 0.5), ("auc_10", 0.1), ("auc_5", 0.05)):
+            assert m[key] == pytest.approx(np.mean(np.maximum(0, 1 - exact / tau)), abs=0.01), (mode, key)
+        assert m["oa_mean"] == pytest.approx(exact.mean(), abs=0.2 * voxel), mode
     # The ground truth itself scores (almost) perfectly.
     p_gt = boxes_to_prims(GT_BOXES, norm)
     d_gt = oa_distances(gt, render(p_gt, CAM, normalisation=norm), p_gt, norm)
