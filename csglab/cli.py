@@ -18,6 +18,11 @@ fits K primitives (the last N negative) to one RGB-D frame by descent from a ran
 * ``mesh.glb``: marching cubes of the fit (`csglab.mesh.extract`) in camera-frame metres.
 * ``render.png``: RGB | GT depth | fitted depth | normals | face labels (`csglab.viz.render_panels`).
 
+``csglab ensemble (--sample NAME | --rgb … --depth … --camera …) [--zoo DIR] [--strategy r2s|s2r|both]
+[--configs 12:0,12:4,…] [--steps 200] --out DIR`` runs a zoo of (K_total, K−) models on one frame
+(`csglab.ensemble`) and writes ``table.csv`` / ``table.json`` (one row per model), ``zoo.png`` and the
+chosen fit's four files above (its metrics.json adds the strategy, the choice and seconds per stage).
+
 Bad options and bad files end with one line on stderr and exit status 2. Subcommands share the input
 options (`_add_input_args`), so ``train`` and ``fit --checkpoint PATH`` can be added beside ``fit``.
 """
@@ -99,6 +104,21 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
                    help="faces per primitive: 6 = the paper's parallelepipeds, others general polytopes")
 
 
+def _add_run_args(p: argparse.ArgumentParser, g, files: str) -> None:
+    """--seed, --n-free, --device (into group ``g``) and the output group (--out, --mesh-resolution,
+    --quiet) that ``fit`` and ``ensemble`` share."""
+    g.add_argument("--seed", metavar="SEED", type=int, default=0, help="seed of the start and the sampling")
+    g.add_argument("--n-free", metavar="N", type=_positive, default=1_000_000,
+                   help="free-space samples drawn in the bounding box (default 1000000, the paper's)")
+    g.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda (default cpu)")
+    o = p.add_argument_group("output")
+    o.add_argument("--out", metavar="DIR", type=Path, required=True,
+                   help=f"output folder (created if missing; its {files} files are replaced)")
+    o.add_argument("--mesh-resolution", metavar="R", type=_positive, default=128,
+                   help="marching-cubes grid size of mesh.glb (default 128)")
+    o.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="csglab", description="csglab: convex decomposition with negative primitives.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
@@ -111,22 +131,14 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--steps", metavar="S", type=_positive, default=None,
                    help="AdamW steps (default 1000: a random start needs about that many; "
                         "200 with --checkpoint)")
-    g.add_argument("--seed", metavar="SEED", type=int, default=0, help="seed of the start and the sampling")
-    g.add_argument("--n-free", metavar="N", type=_positive, default=1_000_000,
-                   help="free-space samples drawn in the bounding box (default 1000000, the paper's)")
-    g.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda (default cpu)")
-    o = fit.add_argument_group("output")
-    o.add_argument("--out", metavar="DIR", type=Path, required=True,
-                   help="output folder (created if missing; its four files are replaced)")
-    o.add_argument("--mesh-resolution", metavar="R", type=_positive, default=128,
-                   help="marching-cubes grid size of mesh.glb (default 128)")
-    o.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_run_args(fit, g, "four")
     fit.set_defaults(run=run_fit)
     g.add_argument("--checkpoint", default=None,
                    help="a `csglab train` checkpoint: polish the network's prediction")
     train = sub.add_parser("train", help="train the network start (ResNet-18 RGB-D → primitives)")
     add_train_arguments(train)
     train.set_defaults(run=cli_train)
+    _add_ensemble_parser(sub)
     return parser
 
 
@@ -195,25 +207,43 @@ def _metric_mesh(prims, normalisation, resolution: int):
     return mesh.apply_transform(m)
 
 
-def run_fit(args: argparse.Namespace) -> int:
-    from csglab.fit import polish, random_start
-    from csglab.mesh import export
-    from csglab.metrics import evaluate
-    from csglab.primitives import Primitives
-    from csglab.render import render
-    from csglab.sampling import make_samples
-    from csglab.viz import save_render_png
+FIT_FILES = ("metrics.json", "primitives.json", "mesh.glb", "render.png")
 
-    Primitives.random(args.k_total, args.k_neg, args.faces)  # validates the counts before any work
-    t_start = time.perf_counter()
-    frame, source = _load_frame(args)
+
+def _check_out(args: argparse.Namespace, names: tuple[str, ...]) -> Path:
+    """``--out`` as a Path, or ValueError when it is a file or would overwrite an input file."""
     out = Path(args.out)
-    names = ("metrics.json", "primitives.json", "mesh.glb", "render.png")
     inputs = {Path(f).resolve() for f in (args.rgb, args.depth, args.camera) if f is not None}
     if any((out / n).resolve() in inputs for n in names):
         raise ValueError(f"--out {out} would overwrite an input file")
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out} exists and is not a folder")
+    return out
+
+
+def _write_fit(out: Path, frame, prims, norm, rendering, metrics: dict, source: str, title: str,
+               mesh_resolution: int) -> None:
+    """Write `FIT_FILES` (module docstring) for one fitted primitive set, each atomically."""
+    from csglab.mesh import export
+    from csglab.viz import save_render_png
+
+    save_primitives(out / "primitives.json", prims, norm, frame.camera, (frame.height, frame.width), source)
+    export(_metric_mesh(prims, norm, mesh_resolution), out / "mesh.glb")
+    save_render_png(out / "render.png", frame, rendering, title)
+    write_bytes(out / "metrics.json", _json_bytes(metrics))
+
+
+def run_fit(args: argparse.Namespace) -> int:
+    from csglab.fit import polish, random_start
+    from csglab.metrics import evaluate
+    from csglab.primitives import Primitives
+    from csglab.render import render
+    from csglab.sampling import make_samples
+
+    Primitives.random(args.k_total, args.k_neg, args.faces)  # validates the counts before any work
+    t_start = time.perf_counter()
+    frame, source = _load_frame(args)
+    out = _check_out(args, FIT_FILES)
     out.mkdir(parents=True, exist_ok=True)
     device = torch.device(args.device)
     samples = make_samples(frame, n_free=args.n_free, seed=args.seed)
@@ -229,21 +259,103 @@ def run_fit(args: argparse.Namespace) -> int:
     prims, norm = fit.primitives.detach(), samples.normalisation
     rendering = render(prims, frame.camera, frame.height, frame.width, normalisation=norm)
     metrics = evaluate(frame, rendering, prims.to("cpu"), norm)
-    prims = prims.to("cpu")
-    save_primitives(out / "primitives.json", prims, norm, frame.camera, (frame.height, frame.width), source)
-    export(_metric_mesh(prims, norm, args.mesh_resolution), out / "mesh.glb")
     title = f"{source}  K={args.k_total}, K−={args.k_neg}, {args.steps} steps: AbsRel {metrics['absrel']:.4f}"
-    save_render_png(out / "render.png", frame, rendering, title)
     metrics.update(seconds=time.perf_counter() - t_start, seconds_polish=fit.seconds,
                    seconds_render=rendering.seconds, k_total=args.k_total, k_neg=args.k_neg,
                    faces=args.faces, steps=args.steps, seed=args.seed, size=list(args.size),
                    n_free=args.n_free, source=source)
     if args.checkpoint:
         metrics.update(start="network", checkpoint=str(args.checkpoint), unpolished=unpolished)
-    write_bytes(out / "metrics.json", _json_bytes(metrics))
+    _write_fit(out, frame, prims.to("cpu"), norm, rendering, metrics, source, title, args.mesh_resolution)
     if not args.quiet:
         print(f"AbsRel {metrics['absrel']:.4f}, normals {metrics['normal_mean']:.1f}°, "
               f"{metrics['seconds']:.1f} s → {out}")
+    return 0
+
+
+# ---- ensemble ----------------------------------------------------------------------------------
+
+ENSEMBLE_FILES = ("table.csv", "table.json", "zoo.png", *FIT_FILES)
+
+
+def _configs(text: str):
+    from csglab.ensemble import parse_configs
+
+    try:
+        return parse_configs(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def _add_ensemble_parser(sub: Any) -> None:
+    """``csglab ensemble``: the zoo on one frame, S→R and / or R→S (`csglab.ensemble`)."""
+    from csglab.ensemble import STRATEGIES
+
+    p = sub.add_parser(
+        "ensemble", help="fit a zoo of (K_total, K−) models to one frame and keep the best",
+        description="Test-time ensembling (paper Sec. Choosing the Number of Primitives): start every "
+                    "configuration of the zoo (its network's prediction where --zoo holds a checkpoint, a "
+                    "random start otherwise), select by S→R (fewest misclassified samples, then polish) or "
+                    "R→S (polish all, keep the lowest AbsRel), and write the per-model table (table.csv, "
+                    "table.json), a figure of the zoo (zoo.png) and the chosen fit's metrics.json, "
+                    "primitives.json, mesh.glb and render.png to --out.")
+    _add_input_args(p)
+    g = p.add_argument_group("zoo")
+    g.add_argument("--zoo", metavar="DIR", type=Path, default=None,
+                   help="folder of network checkpoints, DIR/k{K}_n{N}_f{F}/checkpoint.pt (as train-zoo "
+                        "writes them); configurations without one start at random (default: all random)")
+    g.add_argument("--configs", metavar="LIST", type=_configs, default="paper",
+                   help="K_total:K− items, comma-separated (K_total:K−:faces for other face counts), or "
+                        "'paper' (the paper's 18, default) or 'pos' (12:0,24:0,36:0)")
+    g.add_argument("--strategy", choices=STRATEGIES, default="r2s",
+                   help="r2s: polish all, keep the lowest AbsRel (default); s2r: keep the start with the "
+                        "fewest misclassified samples, polish only it; both: r2s, and S→R read off the same "
+                        "run (the chosen fit is R→S's)")
+    g.add_argument("--steps", metavar="S", type=_positive, default=200,
+                   help="polishing steps per model (default 200, the paper's)")
+    _add_run_args(p, g, "seven")
+    p.set_defaults(run=run_ensemble)
+
+
+def run_ensemble(args: argparse.Namespace) -> int:
+    """``csglab ensemble``: run `csglab.ensemble.ensemble` on one frame and write `ENSEMBLE_FILES`.
+    Everything is computed before the first file is written."""
+    from csglab.ensemble import ensemble, format_configs, zoo_figure
+    from csglab.metrics import evaluate
+    from csglab.viz import save_figure
+
+    t_start = time.perf_counter()
+    configs = _configs(args.configs) if isinstance(args.configs, str) else args.configs
+    frame, source = _load_frame(args)
+    out = _check_out(args, ENSEMBLE_FILES)
+    res = ensemble(frame, configs, args.strategy, args.zoo, args.steps, args.seed, args.n_free,
+                   args.device, progress=not args.quiet)
+    strategy = "s2r" if args.strategy == "s2r" else "r2s"
+    i = int(res.choice(strategy).row)
+    row, prims, norm = res.table.loc[i], res.primitives[i], res.normalisations[0]
+    metrics = evaluate(frame, res.renderings[i], prims, norm)
+    title = (f"{source}  {strategy} over {len(configs)} models chose K={row.k_total}, K−={row.k_neg} "
+             f"({row.start} start), {args.steps} steps: AbsRel {metrics['absrel']:.4f}")
+    fig = zoo_figure(res, frame, 0, strategy)
+    table = json.loads(res.table.to_json(orient="records"))  # NaN → null
+    choices = json.loads(res.choices.to_json(orient="records"))
+    metrics.update(seconds=time.perf_counter() - t_start, seconds_stages=res.seconds,
+                   peak_rss_mb=res.peak_rss_mb, strategy=args.strategy, chosen=row.config,
+                   k_total=int(row.k_total), k_neg=int(row.k_neg), faces=int(row.faces), start=row.start,
+                   checkpoint=row.checkpoint, choices=choices, configs=format_configs(configs),
+                   steps=args.steps, seed=args.seed, size=list(args.size), n_free=args.n_free, source=source,
+                   zoo=None if args.zoo is None else str(args.zoo))
+    out.mkdir(parents=True, exist_ok=True)
+    write_bytes(out / "table.csv", res.table.to_csv(index_label="row").encode())
+    write_bytes(out / "table.json", _json_bytes({"format": "csglab.ensemble/1", "configs": metrics["configs"],
+                                                 "strategy": args.strategy, "models": table,
+                                                 "choices": choices}))
+    save_figure(fig, out / "zoo.png")
+    _write_fit(out, frame, prims, norm, res.renderings[i], metrics, source, title, args.mesh_resolution)
+    if not args.quiet:
+        picks = ", ".join(f"{c['strategy']} → {c['config']} (AbsRel {c['absrel']:.4f}, {c['seconds']:.1f} s)"
+                          for c in choices)
+        print(f"{picks}; {metrics['seconds']:.1f} s → {out}")
     return 0
 
 

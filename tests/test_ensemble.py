@@ -189,3 +189,61 @@ def test_zoo_browser_sliders(frames, result):
     app = zoo_browser(result, frames[0])
     k_total, k_neg = app.children[0], app.children[1]
     assert list(k_total.options) == [12, 24] and (k_neg.min, k_neg.max, k_neg.step) == (0, 4, 4)
+
+
+# ---------------------------------------------------------------------------------------- CLI
+
+
+def test_cli_ensemble_writes_table_figure_and_the_chosen_fit(tmp_path, capsys):
+    import json
+
+    from csglab.cli import ENSEMBLE_FILES, load_primitives, main
+
+    out = tmp_path / "ens"
+    rc = main(["ensemble", "--sample", "room_002", "--size", "48x64", "--configs", "12:0,12:4", "--strategy",
+               "both", "--steps", "4", "--n-free", "3000", "--mesh-resolution", "24", "--out", str(out),
+               "--quiet"])
+    assert rc == 0 and sorted(p.name for p in out.iterdir()) == sorted(ENSEMBLE_FILES)
+    doc = json.loads((out / "table.json").read_text())
+    assert [m["config"] for m in doc["models"]] == ["12:0", "12:4"]
+    metrics = json.loads((out / "metrics.json").read_text())
+    best = min(doc["models"], key=lambda m: m["absrel"])
+    assert metrics["chosen"] == best["config"] and abs(metrics["absrel"] - best["absrel"]) < 1e-9
+    assert {c["strategy"] for c in metrics["choices"]} == {"r2s", "s2r"}
+    prims, _, _ = load_primitives(out / "primitives.json")
+    assert prims.k_total == 12 and prims.k_neg == best["k_neg"]
+
+
+def _exit_status(argv: list[str]) -> int:
+    """`csglab.cli.main`'s exit status, whether it returns it or argparse exits with it."""
+    from csglab.cli import main
+
+    try:
+        return main(argv)
+    except SystemExit as e:
+        return int(e.code)
+
+
+@pytest.mark.parametrize("extra, words", [
+    (["--configs", "12:4,12:4"], "twice"), (["--configs", "24-8"], "malformed"),
+    (["--configs", ""], "empty"), (["--zoo", "MISSING"], "does not exist"),
+])
+def test_cli_ensemble_bad_input_one_line_exit_2_nothing_written(tmp_path, capsys, extra, words):
+    out = tmp_path / "out"
+    extra = [str(tmp_path / x) if x == "MISSING" else x for x in extra]
+    rc = _exit_status(["ensemble", "--sample", "room_002", "--size", "48x64", "--steps", "2",
+                       "--out", str(out), "--quiet", *extra])
+    err = capsys.readouterr().err
+    assert rc == 2 and words in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_cli_ensemble_checkpoint_for_another_configuration(tmp_path, capsys):
+    from csglab.net import PrimitiveNet, save_checkpoint
+
+    save_checkpoint(checkpoint_path(tmp_path / "zoo", Config(12, 4)), PrimitiveNet(12, 0), {"size": [48, 64]})
+    out = tmp_path / "out"
+    rc = _exit_status(["ensemble", "--sample", "room_002", "--size", "48x64", "--configs", "12:4", "--zoo",
+                       str(tmp_path / "zoo"), "--steps", "2", "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "k_neg=4" in err and not out.exists()
