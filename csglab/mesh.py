@@ -149,16 +149,28 @@ def union(*meshes: trimesh.Trimesh) -> trimesh.Trimesh:
     return trimesh.boolean.union(list(meshes), engine="manifold")
 
 
-def cube_minus_cube(shift: float = 0.5) -> trimesh.Trimesh:
-    """C − C′: the unit cube [−0.5, 0.5]³ minus the same cube shifted by (s, s, s). Volume 1 − (1 − s)³."""
-    return difference(_box((1, 1, 1)), _box((1, 1, 1), (shift,) * 3))
+def cube_minus_cube(shift: float = 0.5, side: float = 1.0,
+                    center: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> trimesh.Trimesh:
+    """C − C′ of the paper's theorem (supp. Sec. "Negative Primitives Theory"): the cube of side ``side``
+    centred at ``center`` minus the same cube shifted by (s, s, s)·side. Volume side³·(1 − (1 − s)³).
+    `csglab.theory.cube_minus_cube` is its (smoothed) form as one positive and one negative primitive."""
+    c = np.asarray(center, dtype=float)
+    return difference(_box((side,) * 3, c), _box((side,) * 3, c + shift * side))
 
 
-def box_with_hole(size: float = 1.0, hole: float = 0.4) -> trimesh.Trimesh:
-    """A cube of side ``size`` with a square through hole of side ``hole`` along z (paper Fig. 2b)."""
-    if not 0 < hole < size:
-        raise ValueError(f"hole ({hole}) must be between 0 and size ({size})")
-    return difference(_box((size,) * 3), _box((hole, hole, 2 * size)))
+def box_with_hole(size: float | tuple[float, float, float] = 1.0, hole: float = 0.4, axis: str = "z",
+                  center: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> trimesh.Trimesh:
+    """A box of side ``size`` (or extents (x, y, z)) centred at ``center`` with a square through hole of
+    side ``hole`` along ``axis`` through its centre (paper Fig. 2b)."""
+    extents = np.broadcast_to(np.asarray(size, dtype=float), (3,))
+    if axis not in ("x", "y", "z"):
+        raise ValueError(f"axis must be 'x', 'y' or 'z', got {axis!r}")
+    across = np.delete(extents, "xyz".index(axis)).min()
+    if not 0 < hole < across:
+        raise ValueError(f"hole ({hole}) must be between 0 and the box's side across it ({across})")
+    cut = np.full(3, float(hole))
+    cut["xyz".index(axis)] = 2 * extents.max()
+    return difference(_box(tuple(extents), center), _box(tuple(cut), center))
 
 
 def table(top=(1.0, 0.06, 0.6), leg: float = 0.06, height: float = 0.7) -> trimesh.Trimesh:

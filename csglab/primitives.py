@@ -461,12 +461,29 @@ def halfspaces(prims: Primitives, points: Tensor) -> Tensor:
     return h.reshape(*h.shape[:-1], k, f)
 
 
+EXP_FLOOR = -80.0
+"""exp's arguments are clamped at −80 (e^−80 ≈ 2e−35, still a normal float): an underflow to a
+denormal costs ~100× on x86 CPUs, and what the clamp changes is far below float rounding."""
+
+
+def lse(h: Tensor, delta: Tensor, hmax: Tensor | None = None) -> Tensor:
+    """The one clamped log-sum-exp of the kit (paper Sec. Method, Φ of CvxNet):
+
+        Φ = m + (1/δ)·log Σ_i exp(max(δ·(h_i − m), EXP_FLOOR)),   m = max_i h_i,
+
+    over the last axis of ``h``; ``delta`` has the shape of ``h[..., 0]`` (or broadcasts to it);
+    ``hmax`` is m when the caller has it already. Max-shifted, so exact at δ = 300; the floor only
+    drops weights below e^−80 (and their gradient)."""
+    m = h.amax(-1) if hmax is None else hmax
+    u = (delta[..., None] * (h - m[..., None])).clamp(min=EXP_FLOOR)
+    return m + torch.log(torch.exp(u).sum(-1)) / delta
+
+
 def smooth_max(h: Tensor, sharpness: Tensor) -> Tensor:
-    """Φ = LSE(δ·h)/δ over the last (face) axis, computed stably (max-shifted; fine at δ = 300).
+    """Φ = LSE(δ·h)/δ over the last (face) axis, by the clamped `lse` (paper Sec. Method).
 
     ``h`` is (*batch, N, K, f), ``sharpness`` (*batch, K): returns (*batch, N, K)."""
-    delta = sharpness[..., None, :, None]
-    return torch.logsumexp(delta * h, dim=-1) / delta[..., 0]
+    return lse(h, sharpness[..., None, :])
 
 
 def indicator(phi: Tensor, sigma: float = SIGMA) -> Tensor:

@@ -17,11 +17,11 @@ precision); we do the same.
 
 Speed: rays are first clipped to bounding spheres of the positive polytopes (`bounding_spheres`, from
 the exact polytope vertices; negatives only remove material), only unconverged rays are evaluated each
-iteration, the SDF is evaluated under ``torch.no_grad`` in chunks (bounded memory). Outputs, per pixel:
-z-depth in metres (0 where no hit), the unit outward normal in the camera frame (∇sdf at the hit,
-analytic: the softmax of the active primitive's halfspaces), the hit mask, the face-label triple (face
-i, positive j, negative k or NO_NEGATIVE) of `csglab.csg.face_triples` (−1 everywhere where no hit), and
-the number of march steps each ray took.
+iteration, the SDF is evaluated (by the pruned `csglab.csg.CSGEvaluator`) under ``torch.no_grad`` in
+chunks (bounded memory). Outputs, per pixel: z-depth in metres (0 where no hit), the unit outward
+normal in the camera frame (∇sdf at the hit, analytic: the softmax of the active primitive's
+halfspaces), the hit mask, the face-label triple (face i, positive j, negative k or NO_NEGATIVE) of
+`csglab.csg.face_triples` (−1 everywhere where no hit), and the number of march steps each ray took.
 """
 
 from __future__ import annotations
@@ -34,12 +34,12 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from csglab.csg import NO_NEGATIVE
+from csglab.csg import CSGEvaluator
 from csglab.data import Camera
 from csglab.mesh import positive_vertices
-from csglab.primitives import Primitives, face_bias
+from csglab.primitives import Primitives
 
-__all__ = ["Rendering", "render", "camera_rays", "CSGEvaluator", "bounding_spheres", "MIN_STEP_METRICS",
+__all__ = ["Rendering", "render", "camera_rays", "bounding_spheres", "MIN_STEP_METRICS",
            "MIN_STEP_BEAUTY"]
 
 MIN_STEP_METRICS = 1e-3
@@ -82,104 +82,6 @@ def camera_rays(camera: Camera) -> tuple[Tensor, Tensor]:
     r = torch.from_numpy(camera.rays().reshape(-1, 3))
     norm = r.norm(dim=-1, keepdim=True)
     return r / norm, (1.0 / norm[:, 0])
-
-
-class CSGEvaluator:
-    """csglab.csg's sdf and face triples, evaluated fast for tracing.
-
-    Same formulas as `csglab.csg.sdf` / `csglab.csg.face_triples`, but the log-sum-exp is computed only
-    for the primitives that can attain the min: since max_i h_i ≤ Φ ≤ max_i h_i + log(f)/δ, primitive k
-    is a candidate for min_k Φ_k only if max_i h_ik ≤ min_k' (max_i h_ik' + log(f)/δ_k'). Near a surface
-    that leaves one or two of K candidates, so a march step costs one (N, 3)×(3, f·K) product and a max.
-    The exponent δ(h − max h) ≤ 0 is clamped at −80 (a weight below e⁻⁸⁰ changes nothing in FP32) so that
-    the exponential never takes its slow underflow path. Tests check it against csglab.csg.
-    """
-
-    def __init__(self, prims: Primitives) -> None:
-        k, f = prims.k_total, prims.faces
-        self.k, self.f, self.k_pos = k, f, prims.k_pos
-        self.normals = prims.normals  # (K, f, 3)
-        # Face-major columns (i·K + k): the max over faces reduces over a middle axis of contiguous rows.
-        self.w = prims.normals.permute(2, 1, 0).reshape(3, f * k).contiguous()
-        bias = face_bias(prims.normals, prims.offsets, prims.center)  # (K, f)
-        self.b = bias.T.reshape(f * k).contiguous()
-        self.delta = prims.sharpness
-        self.slack = math.log(f) / prims.sharpness + 1e-5
-
-    def halfspaces(self, points: Tensor) -> tuple[Tensor, Tensor]:
-        """h (N, f, K) and its max over faces (N, K)."""
-        h = torch.addmm(self.b, points, self.w).view(len(points), self.f, self.k)
-        return h, h.amax(1)
-
-    def phi_min(self, h: Tensor, hmax: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """min Φ over the positives and over the negatives, with their argmins: (N,) each; the
-        negatives' min is +inf (and their argmin meaningless) without negatives."""
-        n_pts, kp = len(hmax), self.k_pos
-        ub = hmax + self.slack  # Φ ≤ max h + log(f)/δ
-        m_pos = ub[:, :kp].amin(-1, keepdim=True)
-        thresh = m_pos
-        if kp < self.k:
-            m_neg = ub[:, kp:].amin(-1, keepdim=True)
-            thresh = torch.cat((m_pos.expand(-1, kp), m_neg.expand(-1, self.k - kp)), 1)
-        n, k = (hmax <= thresh).nonzero(as_tuple=True)
-        delta = self.delta[k]
-        hm = hmax[n, k]
-        z = (delta[:, None] * (h[n, :, k] - hm[:, None])).clamp_min_(-80.0)
-        phi = hm + z.exp_().sum(-1).log_() / delta
-        neg = (k >= kp).long()
-        slot = 2 * n + neg
-        out = hmax.new_full((2 * n_pts,), math.inf).scatter_reduce_(0, slot, phi, "amin")
-        best = phi == out[slot]
-        arg = torch.full((2 * n_pts,), self.k, dtype=torch.long, device=hmax.device)
-        arg.scatter_reduce_(0, slot[best], k[best] - neg[best] * kp, "amin")
-        out, arg = out.view(n_pts, 2), arg.view(n_pts, 2).clamp_max_(self.k - 1)
-        return out[:, 0], arg[:, 0], out[:, 1], arg[:, 1]
-
-    def lower_bound(self, hmax: Tensor) -> Tensor:
-        """A lower bound of sdf from max h alone: max(min max h+, −min (max h− + log(f)/δ))."""
-        d = hmax[:, :self.k_pos].amin(-1)
-        if self.k_pos < self.k:
-            d = torch.maximum(d, -(hmax[:, self.k_pos:] + self.slack[self.k_pos:]).amin(-1))
-        return d
-
-    def sdf(self, points: Tensor, chunk: int, near: float = 0.0) -> Tensor:
-        """max(min Φ+, −min Φ−) at points (N, 3), in chunks of ``chunk`` points. With ``near`` > 0,
-        points whose lower bound exceeds ``near`` get that (≤ sdf, within log(f)/δ of it) instead."""
-        parts = []
-        for i in range(0, len(points), chunk):
-            h, hmax = self.halfspaces(points[i:i + chunk])
-            if near > 0:
-                d = self.lower_bound(hmax)
-                close = (d <= near).nonzero().squeeze(-1)
-                if len(close):
-                    d[close] = self._exact(h[close], hmax[close])
-            else:
-                d = self._exact(h, hmax)
-            parts.append(d)
-        return torch.cat(parts) if parts else points.new_zeros(0)
-
-    def _exact(self, h: Tensor, hmax: Tensor) -> Tensor:
-        d_pos, _, d_neg, _ = self.phi_min(h, hmax)
-        return torch.maximum(d_pos, -d_neg)
-
-    def surface(self, points: Tensor) -> tuple[Tensor, Tensor]:
-        """At surface points: unit outward normal ∇sdf (N, 3) and face triples (N, 3) as
-        csglab.csg.face_triples (face i, positive j, negative k or NO_NEGATIVE)."""
-        h, hmax = self.halfspaces(points)
-        d_pos, j, d_neg, kn = self.phi_min(h, hmax)
-        owner, sign = j, torch.ones_like(d_pos)
-        k = torch.full_like(j, NO_NEGATIVE)
-        if self.k_pos < self.k:
-            carved = -d_neg > d_pos
-            owner = torch.where(carved, kn + self.k_pos, j)
-            sign = torch.where(carved, -1.0, 1.0)
-            k = torch.where(carved, kn, k)
-        rows = torch.arange(len(points), device=points.device)
-        ho = h[rows, :, owner]  # (N, f) the answering primitive's halfspaces
-        w = torch.softmax(self.delta[owner, None] * ho, dim=-1)  # ∇Φ = Σ_i softmax(δh)_i n_i
-        g = sign[:, None] * (w[..., None] * self.normals[owner]).sum(-2)
-        g = g / g.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-        return g, torch.stack((ho.argmax(-1), j, k), -1)
 
 
 def bounding_spheres(prims: Primitives) -> tuple[Tensor, Tensor]:

@@ -119,13 +119,24 @@ class Samples:
     kind: torch.Tensor
     surface: torch.Tensor
     normalisation: Normalisation
-    camera: Camera
+    camera: Camera | None
     frame_shape: tuple[int, int]
     pixels: torch.Tensor | None = None
     epsilon: float = 0.02
 
     def __len__(self) -> int:
         return int(self.points.shape[0])
+
+    @classmethod
+    def from_points(cls, points: torch.Tensor, labels: torch.Tensor) -> Samples:
+        """Samples of a solid given exactly, with no camera (paper supp. Sec. "Negative Primitives
+        Theory"): ``points`` (N, 3) with their membership ``labels`` (N,), all of kind KIND_FREE,
+        no surface points, the identity normalisation."""
+        points = points.float()
+        kind = torch.full((len(points),), KIND_FREE, dtype=torch.long)
+        return cls(points=points, labels=labels.float(), kind=kind, surface=points.new_zeros(0, 3),
+                   normalisation=Normalisation(center=np.zeros(3), scale=1.0), camera=None,
+                   frame_shape=(0, 0))
 
     def counts(self) -> dict[str, int]:
         """Number of samples of each kind."""

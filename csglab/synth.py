@@ -34,7 +34,7 @@ import numpy as np
 import trimesh
 
 from csglab.data import NYU_CAMERA, Camera, RGBDFrame, cache_dir, save_frame
-from csglab.mesh import difference, union
+from csglab.mesh import box_with_hole, cube_minus_cube, difference, union
 
 __all__ = [
     "STREAMS",
@@ -157,10 +157,8 @@ def _shelf(w: float, d: float, h: float, n: int, t: float = 0.025) -> trimesh.Tr
 
 
 def _box_with_hole(w: float, d: float, h: float, hole: float) -> trimesh.Trimesh:
-    """Box with a square through hole along y (the camera's viewing direction)."""
-    outer = _box((-w / 2, -d / 2, 0), (w / 2, d / 2, h))
-    cut = _box((-hole / 2, -d, h / 2 - hole / 2), (hole / 2, d, h / 2 + hole / 2))
-    return difference(outer, cut)
+    """`csglab.mesh.box_with_hole` with its hole along y (the camera's viewing direction), feet at z = 0."""
+    return box_with_hole((w, d, h), hole, axis="y", center=(0.0, 0.0, h / 2))
 
 
 def _cylinder(r: float, h: float) -> trimesh.Trimesh:
@@ -177,13 +175,8 @@ def _torus(big_r: float, small_r: float) -> trimesh.Trimesh:
 
 
 def _cube_minus_cube(s: float) -> trimesh.Trimesh:
-    """C - C' of the paper's theorem: cube [0, s]^3 minus the cube shifted by (s/2, s/2, s/2);
-    centred on the origin in x, y, resting on z = 0."""
-    a = _box((0, 0, 0), (s, s, s))
-    b = _box((s / 2, s / 2, s / 2), (1.5 * s, 1.5 * s, 1.5 * s))
-    m = difference(a, b)
-    m.apply_translation((-s / 2, -s / 2, 0))
-    return m
+    """`csglab.mesh.cube_minus_cube` of side s (shift s/2), centred in x, y, resting on z = 0."""
+    return cube_minus_cube(0.5, s, center=(0.0, 0.0, s / 2))
 
 
 def object_mesh(name: str) -> trimesh.Trimesh:

@@ -15,31 +15,15 @@ Helpers here: the exact solid as `Primitives` (`cube_minus_cube`, `box_with_hole
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import torch
 from torch import Tensor
 
-from csglab.csg import occupancy
+from csglab.csg import occupancy, slice_field
 from csglab.fit import FitResult, polish, random_start
 from csglab.losses import LossWeights
 from csglab.primitives import Primitives
-
-KIND_FREE = 2
-
-
-@dataclass(frozen=True)
-class ShapeSamples:
-    """Samples of a solid given exactly (no camera): points in a box, labels = membership, all of
-    them free-space samples (kind 2). Duck-types `csglab.sampling.Samples` for `polish`."""
-
-    points: Tensor
-    labels: Tensor
-    kind: Tensor
-
-    def __len__(self) -> int:
-        return len(self.points)
+from csglab.sampling import Samples
 
 
 def cube_minus_cube(sharpness: float = 299.0, carve_sharpness: float = 55.0) -> Primitives:
@@ -61,11 +45,12 @@ def inside(target: Primitives, points: Tensor) -> Tensor:
         return occupancy(target, points) > 0.5
 
 
-def shape_samples(target: Primitives, n: int = 200_000, extent: float = 0.6, seed: int = 0) -> ShapeSamples:
-    """``n`` points uniform in [−extent, extent]³ labelled by exact membership of ``target``."""
+def shape_samples(target: Primitives, n: int = 200_000, extent: float = 0.6, seed: int = 0) -> Samples:
+    """``n`` points uniform in [−extent, extent]³ labelled by exact membership of ``target``
+    (`csglab.sampling.Samples.from_points`: all free-space samples, no camera)."""
     gen = torch.Generator().manual_seed(seed)
     pts = (torch.rand(n, 3, generator=gen) * 2 - 1) * extent
-    return ShapeSamples(pts, inside(target, pts).float(), torch.full((n,), KIND_FREE, dtype=torch.long))
+    return Samples.from_points(pts, inside(target, pts))
 
 
 def grid(resolution: int = 64, extent: float = 0.6) -> Tensor:
@@ -120,12 +105,9 @@ def concave_error(prims: Primitives, target: Primitives, n: int = 2000, reach: f
 
 def slice_occupancy(prims: Primitives, z: float = 0.25, resolution: int = 200,
                     extent: float = 0.6) -> np.ndarray:
-    """O(x, y, z) on a resolution² grid of the plane z = ``z`` (rows y, columns x)."""
-    t = torch.linspace(-extent, extent, resolution)
-    yy, xx = torch.meshgrid(t, t, indexing="ij")
-    pts = torch.stack((xx, yy, torch.full_like(xx, z)), -1).reshape(-1, 3)
-    with torch.no_grad():
-        return occupancy(prims, pts).reshape(resolution, resolution).numpy()
+    """O(x, y, z) on a resolution² grid of the plane z = ``z`` (rows y, columns x): `csglab.csg.slice_field`
+    with this module's extent."""
+    return slice_field(prims, "occupancy", "z", z, extent, resolution)
 
 
 def mixed_start(target: Primitives, seed: int = 0, jitter: float = 0.08) -> Primitives:
@@ -142,7 +124,7 @@ def mixed_start(target: Primitives, seed: int = 0, jitter: float = 0.08) -> Prim
     return sets[0] - sets[1]
 
 
-def fit_shape(target: Primitives, samples: ShapeSamples, k_pos: int, k_neg: int = 0, steps: int = 500,
+def fit_shape(target: Primitives, samples: Samples, k_pos: int, k_neg: int = 0, steps: int = 500,
               seed: int = 0, progress: bool | None = None) -> FitResult:
     """Fit ``samples`` of ``target`` with k_pos positives and k_neg negatives by `polish` (sample
     loss + the auxiliary losses). Mixed fits of a two-primitive target start from `mixed_start`,

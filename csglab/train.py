@@ -183,26 +183,32 @@ class TrainConfig:
     k_neg: int = 4
     faces: int = 6
     mode: str | None = None
+    """The model: K_total primitives, the last K− negative, f faces each (mode: the flat layout)."""
     scenes: int = 256
     size: tuple[int, int] = (120, 160)
     steps: int = 1000
     batch: int = 32
     lr: float = 2e-4
+    """Scenes at size (H, W) and AdamW (paper: 240×320, 20000 steps, batch 96, lr 2e-4)."""
     weight_decay: float = 0.01
     seed: int = 0
     source: str = "rooms"
     nyu_mat: str | None = None
     nyu_splits: str | None = None
+    """The data: synthetic rooms, or NYUv2's labelled .mat (with its official splits.mat)."""
     n_surface: int = 512
     n_free: int = 2048
     pool_surface: int = 4096
     pool_free: int = 8192
     epsilon: float = 0.02
-    augment: bool = True
+    """Per image and step n_surface inside + n_surface outside + n_free free samples, ε off the surface."""
     crop_scale: tuple[float, float] = (0.8, 1.0)
+    augment: bool = True
+    """Augmentation: a random crop of side scale U(crop_scale), resized back, and a left-right flip."""
     val_scenes: int = 16
     val_every: int = 50
     checkpoint_every: int = 200
+    """Validation on val_scenes held-out scenes every val_every steps; checkpoints."""
     amp: bool = True
     minutes: float | None = None
     template_steps: int = 200

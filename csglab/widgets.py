@@ -11,43 +11,8 @@ import numpy as np
 import torch
 from matplotlib.figure import Figure
 
-from csglab.csg import occupancy, sdf
+from csglab.csg import AXES, slice_field
 from csglab.primitives import SIGMA, Primitives
-
-AXES = {"x": 0, "y": 1, "z": 2}
-FIELDS = ("occupancy", "sdf", "phi")
-
-
-def slice_points(axis: str = "z", value: float = 0.0, extent: float = 1.0,
-                 resolution: int = 200) -> torch.Tensor:
-    """A resolution² grid of points on the plane {x_axis = value}, spanning [−extent, extent]²."""
-    if axis not in AXES:
-        raise ValueError(f"axis must be one of {tuple(AXES)}, got {axis!r}")
-    if resolution < 2 or extent <= 0:
-        raise ValueError("resolution must be ≥ 2 and extent > 0")
-    t = torch.linspace(-extent, extent, resolution)
-    a, b = torch.meshgrid(t, t, indexing="xy")
-    cols = [c for c in range(3) if c != AXES[axis]]
-    pts = torch.full((resolution, resolution, 3), float(value))
-    pts[..., cols[0]], pts[..., cols[1]] = a, b
-    return pts.reshape(-1, 3)
-
-
-def slice_field(prims: Primitives, field: str = "occupancy", axis: str = "z", value: float = 0.0,
-                extent: float = 1.0, resolution: int = 200, sigma: float = SIGMA) -> np.ndarray:
-    """A field of the CSG on a plane: 'occupancy' relu(O+ − O−), 'sdf', or 'phi' (min Φ over all
-    primitives). Returns (resolution, resolution), rows along the second remaining axis."""
-    if field not in FIELDS:
-        raise ValueError(f"field must be one of {FIELDS}, got {field!r}")
-    pts = slice_points(axis, value, extent, resolution)
-    with torch.no_grad():
-        if field == "occupancy":
-            v = occupancy(prims, pts, sigma)
-        elif field == "sdf":
-            v = sdf(prims, pts)
-        else:
-            v = prims.phi(pts).amin(-1)
-    return v.reshape(resolution, resolution).numpy()
 
 
 def plot_slice(ax, prims: Primitives, field: str = "occupancy", axis: str = "z", value: float = 0.0,

@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from csglab import Primitives
+from csglab import Primitives, csg
 from csglab.csg import NO_NEGATIVE, face_triples, max_face_labels, occupancy, sdf
 
 
@@ -65,3 +65,27 @@ def test_bad_points(cube_minus_cube):
         occupancy(cube_minus_cube, torch.tensor([[float("inf"), 0.0, 0.0]]))
     with pytest.raises(ValueError, match="floating"):
         sdf(cube_minus_cube, torch.zeros(3, 3, dtype=torch.long))
+
+
+def test_slice_points_plane():
+    pts = csg.slice_points("y", 0.25, extent=1.0, resolution=5)
+    assert pts.shape == (25, 3)
+    assert torch.all(pts[:, 1] == 0.25)
+    assert float(pts[:, 0].min()) == -1.0 and float(pts[:, 2].max()) == 1.0
+
+
+def test_slice_field_of_cube(cube_minus_cube):
+    occ = csg.slice_field(cube_minus_cube, "occupancy", "z", -0.25, extent=1.0, resolution=41)
+    assert occ.shape == (41, 41)
+    # z = −0.25 lies below C′: the slice is the full square |x|, |y| < 0.5 (grid step 0.05)
+    assert occ[20, 20] > 0.99 and occ[26, 26] > 0.99  # (0, 0) and (0.3, 0.3)
+    assert occ[36, 20] < 0.01  # (0, 0.8) is outside
+    sd = csg.slice_field(cube_minus_cube, "sdf", "z", -0.25, resolution=41)
+    assert sd[20, 20] < 0 and sd[0, 0] > 0
+
+
+def test_bad_slice_arguments(cube_minus_cube):
+    with pytest.raises(ValueError, match="axis"):
+        csg.slice_points("w")
+    with pytest.raises(ValueError, match="field"):
+        csg.slice_field(cube_minus_cube, "colour")

@@ -5,9 +5,9 @@ import pytest
 import torch
 
 from csglab import Primitives
-from csglab.csg import face_triples, sdf
+from csglab.csg import CSGEvaluator, face_triples, sdf
 from csglab.data import Camera
-from csglab.render import CSGEvaluator, render
+from csglab.render import render
 from csglab.sampling import Normalisation
 
 CAM = Camera(fx=40.0, fy=40.0, cx=15.5, cy=11.5, width=32, height=24)

@@ -2,28 +2,10 @@ import ipywidgets
 import matplotlib
 import numpy as np
 import pytest
-import torch
 
 from csglab import view3d, widgets
 
 matplotlib.use("Agg")
-
-
-def test_slice_points_plane():
-    pts = widgets.slice_points("y", 0.25, extent=1.0, resolution=5)
-    assert pts.shape == (25, 3)
-    assert torch.all(pts[:, 1] == 0.25)
-    assert float(pts[:, 0].min()) == -1.0 and float(pts[:, 2].max()) == 1.0
-
-
-def test_slice_field_of_cube(cube_minus_cube):
-    occ = widgets.slice_field(cube_minus_cube, "occupancy", "z", -0.25, extent=1.0, resolution=41)
-    assert occ.shape == (41, 41)
-    # z = −0.25 lies below C′: the slice is the full square |x|, |y| < 0.5 (grid step 0.05)
-    assert occ[20, 20] > 0.99 and occ[26, 26] > 0.99  # (0, 0) and (0.3, 0.3)
-    assert occ[36, 20] < 0.01  # (0, 0.8) is outside
-    sd = widgets.slice_field(cube_minus_cube, "sdf", "z", -0.25, resolution=41)
-    assert sd[20, 20] < 0 and sd[0, 0] > 0
 
 
 def test_corner_profile_shows_delta():
@@ -44,13 +26,6 @@ def test_smoothing_figure_and_app():
     assert {"δ (sharpness)", "σ (slope)"} <= names
     with pytest.raises(ValueError, match="> 0"):
         widgets.smoothing_figure(delta=0.0)
-
-
-def test_bad_slice_arguments(cube_minus_cube):
-    with pytest.raises(ValueError, match="axis"):
-        widgets.slice_points("w")
-    with pytest.raises(ValueError, match="field"):
-        widgets.slice_field(cube_minus_cube, "colour")
 
 
 def test_mesh_image_off_screen(cube_minus_cube):
