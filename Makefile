@@ -10,7 +10,7 @@ ROOT_FLAG := $(if $(filter 0,$(shell id -u)),--allow-root,)
 TEST_ENV := CSGLAB_QUICK=1 VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow PYVISTA_OFF_SCREEN=true \
 	MPLBACKEND=Agg PYTHONHASHSEED=0
 
-.PHONY: lab test unit notebooks lint bench clean
+.PHONY: lab test unit notebooks lint bench clean demo gltf-validator
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -20,6 +20,20 @@ $(STAMP): pyproject.toml
 
 lab: $(STAMP)
 	$(BIN)/jupyter lab --notebook-dir=notebooks $(ROOT_FLAG) $(JUPYTER_ARGS)
+
+# the playground as a web app (Voilà, no code shown): make demo DEMO_PORT=8900 DEMO_IP=0.0.0.0
+DEMO_PORT ?= 8866
+DEMO_IP ?= localhost
+demo: $(STAMP)
+	@echo "csglab playground: http://$(DEMO_IP):$(DEMO_PORT)/  (Ctrl-C stops it)"
+	$(BIN)/voila demo/playground.ipynb --no-browser --port=$(DEMO_PORT) --Voila.ip=$(DEMO_IP) \
+		--Voila.port_retries=0
+
+# Khronos glTF validator (npm) for tests/test_glb.py, into the venv; needs Node.js and npm
+GLTF_VALIDATOR := $(VENV)/node/node_modules/gltf-validator/package.json
+gltf-validator: $(GLTF_VALIDATOR)
+$(GLTF_VALIDATOR):
+	npm install --silent --no-audit --no-fund --prefix $(VENV)/node gltf-validator@2.0.0-dev.3.10
 
 test: unit notebooks
 

@@ -1,0 +1,555 @@
+"""The playground: fit (K_total, K−, faces) primitives to any RGB-D frame with sliders (notebook 08,
+``make demo``).
+
+Three layers, each usable alone:
+
+* `Setting` and `check_setting`: one slider position (frame, K_total, K−, faces, steps, seed, start),
+  with every bad combination (K− ≥ K_total, faces < 4, …) a ValueError that names it;
+* `Playground`: the state — frames by name (the shipped ``data_samples``, the real NYU frame when
+  ``../shared/real_rgbd`` is present, uploads), each frame's samples, and the cache of fits keyed by
+  (frame, configuration, steps, seed) — and the pure functions `result_figure` / `metrics_html` that
+  draw a `FitResultView`;
+* `playground_app`: the ipywidgets front end (Voilà serves the same), a thin shell over the two.
+
+Fits follow paper supp. "Primitives by Descent Alone": a random start (`csglab.fit.random_start`)
+polished by `csglab.fit.polish` with its default losses and schedule, rendered by sphere tracing
+(`csglab.render.render`) and scored by `csglab.metrics.evaluate`. The network start needs a trained
+zoo: `Playground(zoo_dir=…)` (`csglab.ensemble` layout); without one only the random start is offered.
+Frames are fitted at 120 × 160 (H × W) by default, with the paper's 1M free-space samples at
+240 × 320 scaled to the pixel count (250k).
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import importlib.util
+import io
+import json
+import re
+import tempfile
+import time
+from collections import OrderedDict
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+from PIL import Image
+
+from csglab.atomic import write_bytes
+from csglab.data import RGBDFrame, list_samples, load_real_frame, load_rgbd, load_sample, real_rgbd_dir
+from csglab.fit import polish, random_start
+from csglab.metrics import evaluate
+from csglab.primitives import Primitives
+from csglab.render import Rendering, render
+from csglab.sampling import Normalisation, Samples, make_samples
+from csglab.viz import render_panels
+
+__all__ = ["Setting", "check_setting", "FitResultView", "Playground", "frame_from_uploads", "starts",
+           "result_figure", "metrics_html", "figure_png", "playground_app", "SIZE", "N_FREE", "REAL_SUFFIX"]
+
+SIZE = (120, 160)
+"""Working size (height, width) of 4:3 frames."""
+N_FREE = 250_000
+"""Free-space samples per frame: the paper's 1M at 240 × 320, scaled to 120 × 160's pixel count."""
+REAL_SUFFIX = " (real NYU)"
+START_RANDOM, START_NETWORK = "random", "network"
+CAMERA_TO_Z_UP = np.array([[1.0, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1]])
+"""Camera frame (x right, y down, z forward) → z up (x, z, −y): the 3-D view's up is the image's up."""
+METRIC_ROWS = (("absrel", "AbsRel", "{:.4f}"), ("normal_mean", "normals, mean °", "{:.1f}"),
+               ("normal_median", "normals, median °", "{:.1f}"), ("auc_10", "AUC@10 cm", "{:.3f}"),
+               ("auc_5", "AUC@5 cm", "{:.3f}"), ("oa_mean", "OA distance, mean m", "{:.3f}"),
+               ("seg_acc", "SegAcc", "{:.3f}"), ("n_face_labels", "face labels", "{}"),
+               ("face_label_bound", "bound f·K⁺·(1+K⁻)", "{}"), ("neg_per_pos", "Neg_per_pos", "{:.2f}"),
+               ("miss_fraction", "rays that miss", "{:.3f}"), ("seconds", "seconds (fit + render + metrics)",
+                                                               "{:.2f}"))
+
+
+def starts(zoo_dir: str | Path | None = None) -> tuple[str, ...]:
+    """The start choices on offer: random always; network where `csglab.ensemble` exists and a zoo
+    folder (``ZOO_DIR/k{K}_n{N}_f{F}/checkpoint.pt``, `csglab.ensemble.checkpoint_path`) is given."""
+    have_zoo = zoo_dir is not None and importlib.util.find_spec("csglab.ensemble") is not None
+    return (START_RANDOM, START_NETWORK) if have_zoo else (START_RANDOM,)
+
+
+def _checkpoint(zoo_dir: str | Path, s: Setting) -> Path:
+    from csglab.ensemble import Config, checkpoint_path
+
+    return checkpoint_path(zoo_dir, Config(s.k_total, s.k_neg, s.faces))
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One position of the sliders; hashable, so it keys the fit cache."""
+
+    frame: str
+    k_total: int = 12
+    k_neg: int = 4
+    faces: int = 6
+    steps: int = 200
+    seed: int = 0
+    start: str = START_RANDOM
+
+    @property
+    def label(self) -> str:
+        return (f"{self.frame}: (K, K−) = ({self.k_total}, {self.k_neg}), {self.faces} faces, "
+                f"{self.steps} steps, seed {self.seed}, {self.start} start")
+
+
+def check_setting(s: Setting, frames: list[str] | None = None, zoo_dir: str | Path | None = None) -> None:
+    """Raise ValueError naming what is wrong with ``s`` (``frames``: the names it may use; ``zoo_dir``:
+    the zoo of network starts, if any)."""
+    for name in ("k_total", "k_neg", "faces", "steps", "seed"):
+        v = getattr(s, name)
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+            raise ValueError(f"{name} must be an integer, got {v!r}")
+    if s.k_total < 1:
+        raise ValueError(f"K_total must be at least 1, got {s.k_total}")
+    if s.k_neg < 0:
+        raise ValueError(f"K− must be ≥ 0, got {s.k_neg}")
+    if s.k_neg >= s.k_total:
+        raise ValueError(f"K− ({s.k_neg}) must be smaller than K_total ({s.k_total}): at least one "
+                         "primitive must be positive")
+    if s.faces < 4:
+        raise ValueError(f"faces must be at least 4 (fewer planes bound no polytope in 3-D), got {s.faces}")
+    if s.steps < 1:
+        raise ValueError(f"steps must be at least 1, got {s.steps}")
+    if s.start not in starts(zoo_dir):
+        raise ValueError(f"start must be one of {starts(zoo_dir)}, got {s.start!r}"
+                         + ("" if s.start != START_NETWORK else " (the network start needs a zoo folder)"))
+    if s.start == START_NETWORK and not _checkpoint(zoo_dir, s).is_file():
+        raise ValueError(f"the zoo has no network for (K_total, K−, faces) = ({s.k_total}, {s.k_neg}, "
+                         f"{s.faces}) (no {_checkpoint(zoo_dir, s)}): choose the random start")
+    if frames is not None and s.frame not in frames:
+        raise ValueError(f"unknown frame {s.frame!r}")
+
+
+@dataclass
+class FitResultView:
+    """One cached fit: the primitives (normalised frame), rendering, metrics and the drawn figure."""
+
+    setting: Setting
+    primitives: Primitives
+    normalisation: Normalisation
+    rendering: Rendering
+    metrics: dict
+    seconds: float
+    png: bytes = b""
+    view3d: bytes | None = None
+
+
+# --------------------------------------------------------------------------- pure drawing
+
+
+def result_figure(frame: RGBDFrame, view: FitResultView) -> Figure:
+    """RGB | GT depth | fitted depth | normals | face labels of one fit (a new Figure)."""
+    m = view.metrics
+    s = view.setting
+    title = (f"{s.frame}: (K, K−) = ({s.k_total}, {s.k_neg}), {s.faces} faces, {s.steps} steps, "
+             f"seed {s.seed} — AbsRel {m['absrel']:.4f}")
+    return render_panels(frame, view.rendering, title)
+
+
+def figure_png(fig: Figure, dpi: int = 80) -> bytes:
+    """A figure as PNG bytes."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    return buf.getvalue()
+
+
+def metrics_html(metrics: dict) -> str:
+    """The metrics of a fit as a small HTML table (None → —)."""
+    rows = []
+    for key, name, fmt in METRIC_ROWS:
+        v = metrics.get(key)
+        rows.append(f"<tr><td>{html.escape(name)}</td><td style='text-align:right'>"
+                    f"{'—' if v is None else fmt.format(v)}</td></tr>")
+    return "<table class='csglab-metrics'>" + "".join(rows) + "</table>"
+
+
+# --------------------------------------------------------------------------- uploads
+
+
+def _image(data: bytes, what: str) -> Image.Image:
+    try:
+        img = Image.open(io.BytesIO(data))
+        img.load()
+    except Exception:  # PIL raises many kinds for bad bytes
+        raise ValueError(f"the {what} is not an image that can be read") from None
+    return img
+
+
+def _camera_dict(data: bytes, width: int, height: int) -> dict:
+    try:
+        d = json.loads(bytes(data).decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"the camera file is not valid JSON: {e}") from None
+    if not isinstance(d, dict):
+        raise ValueError("the camera JSON must be an object with fx, fy, cx, cy")
+    missing = [k for k in ("fx", "fy", "cx", "cy") if k not in d]
+    if missing:
+        raise ValueError(f"the camera JSON lacks {', '.join(missing)} (it needs fx, fy, cx, cy in pixels; "
+                         "width, height and depth_scale are optional)")
+    for k in ("fx", "fy", "cx", "cy", "width", "height", "depth_scale"):
+        if k in d and (isinstance(d[k], bool) or not isinstance(d[k], (int, float))):
+            raise ValueError(f"the camera JSON's {k} must be a number, got {d[k]!r}")
+    return {"width": width, "height": height, **d}
+
+
+def frame_from_uploads(rgb: bytes, depth: bytes, camera: bytes, name: str = "upload") -> RGBDFrame:
+    """An `RGBDFrame` from uploaded bytes: an RGB image, a 16-bit depth PNG (``depth_scale`` units per
+    metre, default 1000 = millimetres; 0 = invalid) and a camera JSON with fx, fy, cx, cy (width and
+    height default to the image's). Raises ValueError with a message fit for the user. The bytes are
+    loaded through `csglab.data.load_rgbd` from a private temporary folder; nothing else is written."""
+    for data, what in ((rgb, "RGB image"), (depth, "depth PNG"), (camera, "camera JSON")):
+        if not data:
+            raise ValueError(f"no {what} was uploaded (upload an RGB image, a 16-bit depth PNG and a "
+                             "camera JSON)")
+    rgb_img = _image(rgb, "RGB file")
+    depth_img = _image(depth, "depth file")
+    if depth_img.format != "PNG":
+        raise ValueError(f"the depth file must be a PNG, got {depth_img.format or 'an unknown format'}")
+    mode = depth_img.mode
+    sixteen = mode.startswith("I;16") or (mode == "I" and np.asarray(depth_img).max() < 65536)
+    if not sixteen:
+        raise ValueError(f"the depth PNG is not 16-bit (its mode is {mode}): save depth as 16-bit "
+                         "grey, in millimetres (or camera.json's depth_scale units), 0 = invalid")
+    if rgb_img.size != depth_img.size:
+        raise ValueError(f"RGB and depth have different sizes: RGB {rgb_img.size[0]}x{rgb_img.size[1]}, "
+                         f"depth {depth_img.size[0]}x{depth_img.size[1]}")
+    cam = _camera_dict(camera, *rgb_img.size)
+    with tempfile.TemporaryDirectory(prefix="csglab-upload-") as tmp:
+        folder = Path(tmp)
+        write_bytes(folder / "rgb.img", bytes(rgb))
+        write_bytes(folder / "depth.png", bytes(depth))
+        write_bytes(folder / "camera.json", json.dumps(cam).encode())
+        try:
+            return load_rgbd(folder / "rgb.img", folder / "depth.png", folder / "camera.json", name=name)
+        except ValueError as e:
+            raise ValueError(str(e).replace(str(folder) + "/", "")) from None
+
+
+def working_size(height: int, width: int, pixels: int = SIZE[0] * SIZE[1]) -> tuple[int, int]:
+    """(height, width) with the frame's aspect ratio and about ``pixels`` pixels (120 × 160 for 4:3)."""
+    s = (pixels / (height * width)) ** 0.5
+    return max(8, round(height * s)), max(8, round(width * s))
+
+
+# --------------------------------------------------------------------------- state and cache
+
+
+@dataclass
+class Playground:
+    """Frames by name, their samples and a cache of fits keyed by `Setting`.
+
+    ``size`` (height, width) is the working size of 4:3 frames (others keep their aspect ratio and
+    pixel count); ``n_free`` the free-space samples per frame; ``max_cache`` fits are kept (least
+    recently used dropped first)."""
+
+    size: tuple[int, int] = SIZE
+    n_free: int = N_FREE
+    max_cache: int = 64
+    include_real: bool = True
+    oa_resolution: int = 160
+    mesh_resolution: int = 96
+    zoo_dir: str | Path | None = None
+    _loaders: dict[str, Callable[[], RGBDFrame]] = field(default_factory=dict, repr=False)
+    _frames: dict[str, RGBDFrame] = field(default_factory=dict, repr=False)
+    _samples: dict[tuple[str, int], Samples] = field(default_factory=dict, repr=False)
+    cache: OrderedDict = field(default_factory=OrderedDict, repr=False)
+
+    def __post_init__(self) -> None:
+        for name in list_samples():
+            self._loaders[name] = (lambda n=name: load_sample(n))
+        root = real_rgbd_dir() if self.include_real else None
+        if root is not None:
+            for d in sorted(p for p in root.iterdir() if (p / "camera.json").is_file()):
+                self._loaders[d.name + REAL_SUFFIX] = (lambda n=d.name: load_real_frame(n))
+
+    @property
+    def frame_names(self) -> list[str]:
+        return list(self._loaders)
+
+    def frame(self, name: str) -> RGBDFrame:
+        """The frame ``name`` at the working size (loaded once)."""
+        if name not in self._loaders:
+            raise ValueError(f"unknown frame {name!r}")
+        if name not in self._frames:
+            f = self._loaders[name]()
+            h, w = self.size if f.height * 4 == f.width * 3 else working_size(f.height, f.width,
+                                                                              self.size[0] * self.size[1])
+            self._frames[name] = f if (f.height, f.width) == (h, w) else f.resized(w, h)
+        return self._frames[name]
+
+    def add_frame(self, frame: RGBDFrame, name: str) -> str:
+        """Register a frame under ``name`` (made unique: an existing frame is never replaced)."""
+        base = re.sub(r"\s+", " ", str(name)).strip() or "upload"
+        unique, i = base, 2
+        while unique in self._loaders:
+            unique, i = f"{base} ({i})", i + 1
+        self._loaders[unique] = lambda: frame
+        return unique
+
+    def add_upload(self, rgb: bytes, depth: bytes, camera: bytes, name: str = "upload") -> str:
+        """`frame_from_uploads` then `add_frame`; returns the frame's name."""
+        return self.add_frame(frame_from_uploads(rgb, depth, camera, name=name), name)
+
+    def samples(self, name: str, seed: int) -> Samples:
+        key = (name, int(seed))
+        if key not in self._samples:
+            self._samples[key] = make_samples(self.frame(name), n_free=self.n_free, seed=int(seed))
+        return self._samples[key]
+
+    def check(self, s: Setting) -> None:
+        """`check_setting` against this playground's frames and zoo."""
+        check_setting(s, self.frame_names, self.zoo_dir)
+
+    def cached(self, s: Setting) -> FitResultView | None:
+        """The cached fit of ``s`` (None if not fitted yet)."""
+        view = self.cache.get(s)
+        if view is not None:
+            self.cache.move_to_end(s)
+        return view
+
+    def fit(self, s: Setting, progress: Callable[[int, int], None] | None = None) -> FitResultView:
+        """Fit (or fetch from the cache) setting ``s``; ``progress(done, steps)`` is called during the
+        descent. The figure is drawn here too, so a cached setting redraws at once."""
+        self.check(s)
+        view = self.cached(s)
+        if view is not None:
+            return view
+        t0 = time.perf_counter()
+        frame, samples = self.frame(s.frame), self.samples(s.frame, s.seed)
+        if s.start == START_NETWORK:
+            from csglab.ensemble import Config, make_starts
+
+            start = make_starts(frame, samples, [Config(s.k_total, s.k_neg, s.faces)], self.zoo_dir,
+                                seed=s.seed)[0].primitives
+        else:
+            start = random_start(s.k_total, s.k_neg, s.faces, seed=s.seed, samples=samples)
+        every = max(1, s.steps // 25)
+        done = [0]
+
+        def tick(_prims) -> dict:
+            done[0] = min(s.steps, done[0] + every)
+            progress(done[0], s.steps)
+            return {}
+
+        kw = {"metrics_every": every, "metrics_fn": tick} if progress is not None else {}
+        result = polish(start, samples, steps=s.steps, seed=s.seed, progress=False, frame=frame, **kw)
+        prims, norm = result.primitives.detach(), samples.normalisation
+        rendering = render(prims, frame.camera, frame.height, frame.width, normalisation=norm)
+        metrics = evaluate(frame, rendering, prims, norm, oa_resolution=self.oa_resolution)
+        metrics["seconds"] = time.perf_counter() - t0
+        view = FitResultView(s, prims, norm, rendering, metrics, metrics["seconds"])
+        view.png = figure_png(result_figure(frame, view))
+        self.cache[s] = view
+        while len(self.cache) > self.max_cache:
+            self.cache.popitem(last=False)
+        return view
+
+    def warm_up(self) -> None:
+        """One tiny fit (not cached) so the first real Fit pays no one-off start-up cost."""
+        s = Setting(self.frame_names[0], k_total=2, k_neg=1, steps=2)
+        self.fit(s)
+        self.cache.pop(s, None)
+
+    def mesh(self, view: FitResultView):
+        """Marching cubes of a fit in camera-frame metres (`csglab.mesh.extract`), coloured per primitive."""
+        from csglab.mesh import extract
+
+        m = extract(view.primitives, resolution=self.mesh_resolution)
+        m.vertices = view.normalisation.to_metric(np.asarray(m.vertices))
+        return m
+
+    def view3d_png(self, view: FitResultView, resolution: int = 64) -> bytes:
+        """A static off-screen pyvista image of the fit's primitives, seen from behind and above the
+        RGB-D camera (cached on the view)."""
+        if view.view3d is None:
+            from csglab import view3d
+            from csglab.mesh import extract
+
+            m = extract(view.primitives, resolution=resolution)
+            m.vertices = view.normalisation.to_metric(np.asarray(m.vertices))
+            m.apply_transform(CAMERA_TO_Z_UP)
+            img = view3d.mesh_image(m, size=(340, 420), view=(0.35, -1.0, 0.6))
+            buf = io.BytesIO()
+            Image.fromarray(img).save(buf, format="PNG")
+            view.view3d = buf.getvalue()
+        return view.view3d
+
+    def glb_bytes(self, view: FitResultView) -> bytes:
+        """The fit as a binary glTF (GLB)."""
+        return self.mesh(view).export(file_type="glb")
+
+    def export_glb(self, view: FitResultView, folder: str | Path) -> Path:
+        """Write the fit's GLB into ``folder`` (created) under a new name: an existing file is never
+        overwritten. Returns the path."""
+        folder = Path(folder)
+        if folder.exists() and not folder.is_dir():
+            raise ValueError(f"export folder {folder} exists and is not a folder")
+        folder.mkdir(parents=True, exist_ok=True)
+        s = view.setting
+        stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", f"{s.frame}_K{s.k_total}_N{s.k_neg}_f{s.faces}_"
+                                                  f"s{s.steps}_seed{s.seed}").strip("_")
+        path, i = folder / f"{stem}.glb", 2
+        while path.exists():
+            path, i = folder / f"{stem}-{i}.glb", i + 1
+        return write_bytes(path, self.glb_bytes(view))
+
+
+# --------------------------------------------------------------------------- widgets
+
+
+def playground_app(playground: Playground | None = None, export_dir: str | Path = "playground_exports",
+                   frame: str = "room_000", steps: int = 200, show_3d: bool = True):
+    """The ipywidgets app over ``playground``: frame picker and upload, sliders for K_total, K−, faces,
+    steps and seed, a start choice, Fit (with a progress bar), the result panels, the metrics, a 3-D
+    view and a GLB export. Returns the top widget; ``app.playground`` and ``app.controls`` (a dict of
+    the widgets) are attached for tests and notebooks."""
+    import ipywidgets as W
+
+    pg = playground or Playground()
+    names = pg.frame_names
+    if not names:
+        raise ValueError("no frames: data_samples/ is empty and no frame was uploaded")
+    slider = {"continuous_update": False, "style": {"description_width": "70px"}}
+    c = {
+        "frame": W.Dropdown(options=names, value=frame if frame in names else names[0], description="frame",
+                            style={"description_width": "70px"}, layout=W.Layout(width="320px")),
+        "k_total": W.IntSlider(12, min=1, max=48, description="K_total", **slider),
+        "k_neg": W.IntSlider(4, min=0, max=24, description="K−", **slider),
+        "faces": W.IntSlider(6, min=3, max=12, description="faces", **slider),
+        "steps": W.IntSlider(steps, min=20, max=2000, step=20, description="steps", **slider),
+        "seed": W.BoundedIntText(0, min=0, max=2 ** 31 - 1, description="seed",
+                                 style={"description_width": "70px"}, layout=W.Layout(width="180px")),
+        "start": W.Dropdown(options=starts(pg.zoo_dir), value=START_RANDOM, description="start",
+                            style={"description_width": "70px"}, layout=W.Layout(width="220px")),
+        "fit": W.Button(description="Fit", button_style="primary", icon="play"),
+        "progress": W.IntProgress(0, min=0, max=1, description="", layout=W.Layout(width="260px")),
+        "status": W.HTML(""),
+        "result": W.Image(format="png", layout=W.Layout(width="100%", max_width="1200px")),
+        "metrics": W.HTML(""),
+        "view3d": W.Image(format="png", layout=W.Layout(width="420px")),
+        "export": W.Button(description="Export GLB", icon="download", disabled=True),
+        "export_msg": W.HTML(""),
+        "rgb_up": W.FileUpload(accept="image/*", description="RGB"),
+        "depth_up": W.FileUpload(accept=".png", description="depth PNG"),
+        "camera_up": W.FileUpload(accept=".json,application/json", description="camera JSON"),
+        "add": W.Button(description="Add my frame", icon="plus"),
+        "upload_msg": W.HTML(""),
+    }
+    for key in ("result", "fit", "status", "metrics", "k_neg", "progress"):
+        c[key].add_class(f"csglab-{key.replace('_', '-')}")
+    shown: dict = {"view": None}
+
+    def setting() -> Setting:
+        return Setting(c["frame"].value, c["k_total"].value, c["k_neg"].value, c["faces"].value,
+                       c["steps"].value, int(c["seed"].value), c["start"].value)
+
+    def message(text: str, kind: str = "info") -> None:
+        colour = {"info": "#333", "error": "#b00020", "ok": "#1b5e20"}[kind]
+        c["status"].value = f"<span style='color:{colour}'>{html.escape(text)}</span>"
+
+    def show(view: FitResultView) -> None:
+        shown["view"] = view
+        c["result"].value = view.png
+        c["metrics"].value = metrics_html(view.metrics)
+        c["export"].disabled = False
+        if show_3d:
+            c["view3d"].value = pg.view3d_png(view)
+
+    def checked() -> Setting | None:
+        """The sliders' setting, or None (with the reason shown and Fit disabled) when it is bad."""
+        s = setting()
+        try:
+            pg.check(s)
+        except ValueError as e:
+            message(str(e), "error")
+            c["fit"].disabled = True
+            return None
+        c["fit"].disabled = False
+        return s
+
+    def on_change(_change=None) -> None:
+        s = checked()
+        if s is None:
+            return
+        view = pg.cached(s)
+        if view is not None:
+            show(view)
+            message(f"cached: {s.label}", "ok")
+        else:
+            message(f"not fitted yet: {s.label} — press Fit")
+
+    def on_fit(_button=None) -> None:
+        s = checked()
+        if s is None:
+            return
+        c["fit"].disabled = True
+        c["progress"].max, c["progress"].value = s.steps, 0
+        message(f"fitting {s.label} …")
+
+        def progress(done: int, total: int) -> None:
+            c["progress"].value = done
+
+        try:
+            view = pg.fit(s, progress)
+            c["progress"].value = s.steps
+            message(f"fitted {s.label} in {view.seconds:.1f} s", "ok")
+            show(view)
+        except ValueError as e:  # e.g. a degenerate fit: say so, keep the app alive
+            message(f"the fit failed: {e}", "error")
+        finally:
+            c["fit"].disabled = False
+
+    def on_export(_button=None) -> None:
+        view = shown["view"]
+        if view is None:
+            return
+        try:
+            data = pg.glb_bytes(view)
+            path = pg.export_glb(view, export_dir)
+        except (ValueError, OSError) as e:
+            c["export_msg"].value = f"<span style='color:#b00020'>export failed: {html.escape(str(e))}</span>"
+            return
+        href = "data:model/gltf-binary;base64," + base64.b64encode(data).decode()
+        c["export_msg"].value = (f"wrote {html.escape(str(path))} — <a download='{html.escape(path.name)}' "
+                                 f"href='{href}'>download</a>")
+
+    def first(upload) -> tuple[bytes, str]:
+        v = upload.value
+        return (bytes(v[0]["content"]), str(v[0]["name"])) if v else (b"", "")
+
+    def on_add(_button=None) -> None:
+        (rgb, rgb_name), (depth, _), (cam, _) = (first(c[k]) for k in ("rgb_up", "depth_up", "camera_up"))
+        try:
+            name = pg.add_upload(rgb, depth, cam, name=Path(rgb_name).stem or "upload")
+        except ValueError as e:  # the uploads stay in their widgets: fix one and press again
+            c["upload_msg"].value = f"<span style='color:#b00020'>{html.escape(str(e))}</span>"
+            return
+        c["frame"].options = pg.frame_names
+        c["frame"].value = name
+        f = pg.frame(name)
+        c["upload_msg"].value = (f"<span style='color:#1b5e20'>added frame {html.escape(name)} "
+                                 f"({f.width}x{f.height}, {100 * f.valid_fraction:.0f}% valid depth)</span>")
+
+    for key in ("frame", "k_total", "k_neg", "faces", "steps", "seed", "start"):
+        c[key].observe(on_change, names="value")
+    c["fit"].on_click(on_fit)
+    c["export"].on_click(on_export)
+    c["add"].on_click(on_add)
+    upload = W.VBox([W.HTML("<b>Your own frame</b>: RGB image, 16-bit depth PNG (millimetres, 0 = no depth), "
+                            "camera JSON with fx, fy, cx, cy"),
+                     W.HBox([c["rgb_up"], c["depth_up"], c["camera_up"], c["add"]]), c["upload_msg"]])
+    controls = W.VBox([W.HBox([c["frame"], c["start"], c["seed"]]),
+                       W.HBox([c["k_total"], c["k_neg"], c["faces"], c["steps"]]),
+                       W.HBox([c["fit"], c["progress"], c["status"]])])
+    bottom = W.HBox([c["metrics"], W.VBox([c["view3d"], W.HBox([c["export"]]), c["export_msg"]])] if show_3d
+                    else [c["metrics"], W.VBox([c["export"], c["export_msg"]])])
+    app = W.VBox([controls, c["result"], bottom, upload])
+    app.playground, app.controls, app.fit_now = pg, c, on_fit
+    on_change()
+    return app
