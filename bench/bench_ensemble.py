@@ -1,0 +1,95 @@
+"""Benchmark: the full R→S ensemble (paper Sec. Choosing the Number of Primitives; Table Seg_table's
+29.9 s per frame on an A40) on one 240×320 frame, with S→R read off the same run.
+
+    .venv/bin/python bench/bench_ensemble.py [--runs 1] [--steps 200] [--configs paper] [--sample room_000]
+                                             [--threads N] [--grouping]
+
+`csglab.ensemble.ensemble(strategy="both")`: 18 random starts (or --configs), each polished ``--steps``
+steps (`csglab.fit.polish` defaults, 1M free-space samples drawn), rendered and scored; S→R's cost is
+its starts + misclassified scoring + one polish, render and score. Prints one JSON object: seconds per
+stage (medians over ``--runs``), S→R and R→S AbsRel and seconds per frame, the process's peak RSS.
+``--grouping``: also times 3 starts of one configuration polished in one batched call against 3
+separate calls (what `polish_grouped` gains from sharing a call). Target (issue 12): R→S ≤ 60 s,
+peak memory ≤ 4 GB on the 2-core machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import time
+
+import torch
+
+from csglab import _cscan
+from csglab.data import load_sample
+from csglab.ensemble import ensemble, parse_configs, peak_rss_mb, polish_grouped
+from csglab.fit import random_start
+from csglab.sampling import make_samples
+
+
+def _grouping(frame, steps: int, config=(24, 8)) -> dict:
+    s = make_samples(frame, seed=0)
+    starts = [random_start(*config, seed=i, samples=s) for i in range(3)]
+    t = time.perf_counter()
+    polish_grouped(starts, [s] * 3, steps=steps)
+    batched = time.perf_counter() - t
+    t = time.perf_counter()
+    for p in starts:
+        polish_grouped([p], [s], steps=steps)
+    separate = time.perf_counter() - t
+    return {"config": list(config), "models": 3, "batched_seconds": round(batched, 2),
+            "separate_seconds": round(separate, 2), "speedup": round(separate / batched, 2)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=1)
+    ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--configs", default="paper")
+    ap.add_argument("--sample", default="room_000")
+    ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    ap.add_argument("--grouping", action="store_true", help="also time batched vs separate polish calls")
+    args = ap.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    configs = parse_configs(args.configs)
+    frame = load_sample(args.sample)
+    if (frame.height, frame.width) != (240, 320):
+        frame = frame.resized(240, 320)
+    _cscan.load()  # build / load the kernel outside the timings
+    ensemble(frame, configs[:1], steps=2, n_free=10_000)  # warm-up (imports, kernel, first calls)
+    runs = []
+    for run in range(args.runs):
+        t = time.perf_counter()
+        res = ensemble(frame, configs, strategy="both", steps=args.steps, seed=run, keep_renderings=False)
+        runs.append((time.perf_counter() - t, res))
+    med = {k: round(statistics.median(r.seconds[k] for _, r in runs), 2) for k in runs[0][1].seconds}
+    last = runs[-1][1]
+    r2s, s2r = last.choice("r2s"), last.choice("s2r")
+    out = {
+        "benchmark": f"ensemble R→S and S→R, {len(configs)} models, {args.steps} steps",
+        "frame": f"{args.sample} {frame.height}x{frame.width}", "runs": args.runs,
+        "threads": torch.get_num_threads(), "c_kernel": _cscan.load() is not None,
+        "seconds_stages_median": med,
+        "r2s_seconds_median": round(statistics.median(float(r.choice("r2s").seconds) for _, r in runs), 2),
+        "s2r_seconds_median": round(statistics.median(float(r.choice("s2r").seconds) for _, r in runs), 2),
+        "r2s": {"config": r2s.config, "absrel": round(float(r2s.absrel), 4)},
+        "s2r": {"config": s2r.config, "absrel": round(float(s2r.absrel), 4)},
+        "best_single": last.per_config().index[0],
+        "per_model_absrel": {c: round(float(a), 4) for c, a in last.per_config().absrel.items()},
+        "per_model_polish_seconds": {c: round(float(x), 2) for c, x in
+                                     zip(last.table.config, last.table.seconds_polish, strict=True)},
+        "peak_rss_mb": round(peak_rss_mb(), 1),
+        "target": "R→S ≤ 60 s, peak RSS ≤ 4096 MB (issue 12); paper: 29.9 s on an A40",
+        "cpu": platform.processor() or platform.machine(),
+    }
+    if args.grouping:
+        out["grouping"] = _grouping(frame, args.steps)
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
