@@ -139,6 +139,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_train_arguments(train)
     train.set_defaults(run=cli_train)
     _add_ensemble_parser(sub)
+    _add_train_zoo_parser(sub)
     return parser
 
 
@@ -155,7 +156,7 @@ def _load_frame(args: argparse.Namespace):
     else:
         raise ValueError("an input frame is needed: --sample NAME, or --rgb, --depth and --camera together")
     h, w = args.size
-    return (frame if (frame.width, frame.height) == (w, h) else frame.resized(w, h)), source
+    return (frame if (frame.width, frame.height) == (w, h) else frame.resized(h, w)), source
 
 
 def _json_bytes(obj) -> bytes:
@@ -356,6 +357,50 @@ def run_ensemble(args: argparse.Namespace) -> int:
         picks = ", ".join(f"{c['strategy']} → {c['config']} (AbsRel {c['absrel']:.4f}, {c['seconds']:.1f} s)"
                           for c in choices)
         print(f"{picks}; {metrics['seconds']:.1f} s → {out}")
+    return 0
+
+
+def _add_train_zoo_parser(sub: Any) -> None:
+    """``csglab train-zoo``: one network per configuration into a zoo folder (`csglab.ensemble.train_zoo`)."""
+    p = sub.add_parser(
+        "train-zoo", help="train the zoo's networks (one per configuration) for `ensemble --zoo`",
+        description="Train one network start per (K_total, K−) configuration into DIR/k{K}_n{N}_f{F}/ "
+                    "(checkpoint.pt, train.json). Finished configurations are skipped, an interrupted one is "
+                    "resumed; DIR/zoo.json lists them all.")
+    p.add_argument("--out", metavar="DIR", type=Path, required=True, help="zoo folder")
+    p.add_argument("--configs", metavar="LIST", type=_configs, default="paper",
+                   help="K_total:K− items, comma-separated, or 'paper' (the paper's 18, default) or 'pos'")
+    limit = p.add_mutually_exclusive_group()
+    limit.add_argument("--minutes-per-model", metavar="M", type=float, default=None,
+                       help="wall-time budget per model, over interruptions")
+    limit.add_argument("--steps", metavar="S", type=_positive, default=None,
+                       help="training steps per model (default: TrainConfig's 1000)")
+    p.add_argument("--scenes", metavar="N", type=_positive, default=256, help="training rooms (default 256)")
+    p.add_argument("--size", metavar="HxW", type=_size, default=(120, 160),
+                   help="training image size, height first (default 120x160)")
+    p.add_argument("--batch", metavar="B", type=_positive, default=32, help="images per step (default 32)")
+    p.add_argument("--seed", metavar="SEED", type=int, default=0)
+    p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when present)")
+    p.add_argument("--threads", metavar="N", type=_positive, default=None, help="CPU threads for torch")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=run_train_zoo)
+
+
+def run_train_zoo(args: argparse.Namespace) -> int:
+    """``csglab train-zoo``: `csglab.ensemble.train_zoo`, then one line per model."""
+    from csglab.ensemble import train_zoo
+    from csglab.train import TrainConfig
+
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    if args.minutes_per_model is not None and not args.minutes_per_model > 0:
+        raise ValueError(f"--minutes-per-model must be > 0, got {args.minutes_per_model}")
+    base = TrainConfig(scenes=args.scenes, size=args.size, batch=args.batch, seed=args.seed)
+    index = train_zoo(args.out, args.configs, steps=args.steps, minutes_per_model=args.minutes_per_model,
+                      base=base, progress=not args.quiet, device=args.device)
+    if not args.quiet:
+        for name, m in index["models"].items():
+            print(f"{name:>6}: {m['status']}, {m['steps']} steps, {m['minutes']:.1f} min")
     return 0
 
 

@@ -79,7 +79,7 @@ def test_misclassified_counts_wrong_side_of_one_half():
 
 @pytest.fixture(scope="module")
 def frames():
-    return [load_sample(n).resized(64, 48) for n in ("room_000", "room_001")]
+    return [load_sample(n).resized(48, 64) for n in ("room_000", "room_001")]
 
 
 @pytest.fixture(scope="module")
@@ -247,3 +247,38 @@ def test_cli_ensemble_checkpoint_for_another_configuration(tmp_path, capsys):
                        str(tmp_path / "zoo"), "--steps", "2", "--out", str(out), "--quiet"])
     err = capsys.readouterr().err
     assert rc == 2 and "k_neg=4" in err and not out.exists()
+
+
+# ----------------------------------------------------------------------------------- train-zoo
+
+
+def test_train_zoo_skips_done_resumes_interrupted_and_feeds_ensemble(tmp_path, frames):
+    import json
+
+    from csglab.ensemble import train_zoo
+    from csglab.train import TrainConfig
+
+    base = TrainConfig(scenes=4, size=(48, 64), batch=2, val_scenes=0, checkpoint_every=1, template_steps=0)
+    zoo = parse_configs("12:0,12:4")
+    first = train_zoo(tmp_path, zoo[:1], steps=2, base=base, progress=False)
+    assert first["models"]["12:0"]["status"] == "trained" and first["models"]["12:0"]["steps"] == 2
+    # (12, 4) interrupted after 1 step: a checkpoint, no train.json
+    train_zoo(tmp_path, zoo[1:], steps=1, base=base, progress=False)
+    (checkpoint_path(tmp_path, zoo[1]).parent / "train.json").unlink()
+    index = train_zoo(tmp_path, zoo, steps=3, base=base, progress=False)
+    assert {k: (v["status"], v["steps"]) for k, v in index["models"].items()} == {
+        "12:0": ("done before", 2), "12:4": ("resumed", 3)}
+    assert json.loads((tmp_path / "zoo.json").read_text()) == json.loads(json.dumps(index))
+    r = ensemble(frames[0], zoo + (Config(24, 0),), zoo_dir=tmp_path, steps=2, n_free=2000)
+    assert list(r.table.start) == ["network", "network", "random"]
+    with pytest.raises(ValueError, match="not both"):
+        train_zoo(tmp_path, zoo, steps=2, minutes_per_model=1.0)
+
+
+def test_cli_train_zoo_bad_input(tmp_path, capsys):
+    assert _exit_status(["train-zoo", "--out", str(tmp_path), "--configs", "12:4,12:4"]) == 2
+    assert _exit_status(["train-zoo", "--out", str(tmp_path), "--steps", "2", "--minutes-per-model", "1"]) == 2
+    assert _exit_status(["train-zoo", "--out", str(tmp_path), "--minutes-per-model", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 3 and "twice" in err[0] and "not allowed with" in err[1] and "> 0" in err[2]
+    assert list(tmp_path.iterdir()) == []
