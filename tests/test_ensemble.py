@@ -277,7 +277,8 @@ def test_train_zoo_skips_done_resumes_interrupted_and_feeds_ensemble(tmp_path, f
 
 def test_cli_train_zoo_bad_input(tmp_path, capsys):
     assert _exit_status(["train-zoo", "--out", str(tmp_path), "--configs", "12:4,12:4"]) == 2
-    assert _exit_status(["train-zoo", "--out", str(tmp_path), "--steps", "2", "--minutes-per-model", "1"]) == 2
+    out = ["train-zoo", "--out", str(tmp_path)]
+    assert _exit_status([*out, "--steps", "2", "--minutes-per-model", "1"]) == 2
     assert _exit_status(["train-zoo", "--out", str(tmp_path), "--minutes-per-model", "0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 3 and "twice" in err[0] and "not allowed with" in err[1] and "> 0" in err[2]
