@@ -46,7 +46,7 @@ def main() -> None:
         "n_samples_room_1M": len(make_samples(room)),
     }
     if real is not None:
-        r = real.resized(320, 240)
+        r = real.resized(240, 320)
         out["make_samples_real_240x320_1M_s"] = median_time(lambda: make_samples(r), a.repeats)
         out["real_valid_fraction_640x480"] = round(real.valid_fraction, 4)
     print(json.dumps(out, indent=2))

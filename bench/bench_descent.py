@@ -67,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         key = (name, k, n, args.steps, args.seed)
         if key in done:
             continue
-        frame = real.resized(320, 240) if name == "nyu_test_0000" else load_sample(name)
+        frame = real.resized(240, 320) if name == "nyu_test_0000" else load_sample(name)
         rec = {"frame": name, "k_total": k, "k_neg": n, "steps": args.steps, "seed": args.seed,
                **run_one(frame, k, n, args.steps, args.seed, args.n_free)}
         done[key] = rec

@@ -85,7 +85,7 @@ def compare(minutes: float, out: str, batch: int, n_free: int, rooms: int | None
                       minutes=minutes, val_every=100, checkpoint_every=1_000_000, lr=lr, seed=seed,
                       template_steps=template_steps)
     names = [n for n in data.list_samples() if n.startswith("room_")][:rooms]
-    frames = [data.load_sample(n).resized(cfg.size[1], cfg.size[0]) for n in names]
+    frames = [data.load_sample(n).resized(*cfg.size) for n in names]
     samples = [make_samples(f, n_free=n_free, seed=0) for f in frames]
     rows = [{"name": n} for n in names]
     for row, frame, s in zip(rows, frames, samples, strict=True):

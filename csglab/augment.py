@@ -80,7 +80,7 @@ def _crop_camera(camera: Camera, crop: Crop, size: tuple[int, int]) -> Camera:
     """Intrinsics after `Crop`: shift by the window, `Camera.scaled` to ``size``, mirror if flipped."""
     h_out, w_out = size
     cam = Camera(camera.fx, camera.fy, camera.cx - crop.left, camera.cy - crop.top, crop.width,
-                 crop.height, camera.depth_scale).scaled(w_out, h_out)
+                 crop.height, camera.depth_scale).scaled(h_out, w_out)
     if crop.flip:
         cam = replace(cam, cx=w_out - 1 - cam.cx)
     return cam
@@ -95,7 +95,7 @@ def augment_frame(frame: RGBDFrame, crop: Crop, size: tuple[int, int] | None = N
     c = crop
     if not (0 <= c.top and 0 <= c.left and c.height >= 1 and c.width >= 1
             and c.top + c.height <= frame.height and c.left + c.width <= frame.width):
-        raise ValueError(f"crop {c} does not fit a {frame.width}x{frame.height} frame")
+        raise ValueError(f"crop {c} does not fit a {frame.height}x{frame.width} (HxW) frame")
 
     # Depth, validity, labels and normals travel as one float32 stack (nearest copies values exactly;
     # labels are < 2^16). A plain tensor, not a tv_tensors.Mask: v2 resizes masks with "nearest"

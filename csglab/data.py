@@ -100,23 +100,24 @@ class Camera:
         if not all(np.isfinite(v) for v in vals):
             raise ValueError(f"camera intrinsics must be finite, got {self}")
         if int(self.width) != self.width or int(self.height) != self.height:
-            raise ValueError(f"camera width/height must be integers, got {self.width}x{self.height}")
+            raise ValueError(f"camera width/height must be integers, got {self.height}x{self.width} (HxW)")
         object.__setattr__(self, "width", int(self.width))
         object.__setattr__(self, "height", int(self.height))
         if self.width <= 0 or self.height <= 0:
-            raise ValueError(f"camera image size must be positive, got {self.width}x{self.height}")
+            raise ValueError(f"camera image size must be positive, got {self.height}x{self.width} (HxW)")
         if self.fx <= 0 or self.fy <= 0:
             raise ValueError(f"focal lengths must be positive, got fx={self.fx}, fy={self.fy}")
         if not (0.0 <= self.cx <= self.width and 0.0 <= self.cy <= self.height):
             raise ValueError(
                 f"intrinsics do not fit the image: principal point ({self.cx}, {self.cy}) "
-                f"lies outside the {self.width}x{self.height} image"
+                f"lies outside the {self.height}x{self.width} (HxW) image"
             )
         if self.depth_scale <= 0:
             raise ValueError(f"depth_scale must be positive, got {self.depth_scale}")
 
-    def scaled(self, width: int, height: int) -> Camera:
-        """Intrinsics of the same camera after resizing the image to ``width`` x ``height``.
+    def scaled(self, height: int, width: int) -> Camera:
+        """Intrinsics of the same camera after resizing the image to ``height`` x ``width`` (height
+        first, as every size in csglab).
 
         With integer pixel centres, a resize by s maps u to ``(u + 0.5) s - 0.5``, hence
         ``fx' = s fx`` and ``cx' = (cx + 0.5) s - 0.5`` (same for y).
@@ -163,8 +164,8 @@ class Camera:
         """Raise ``ValueError`` if the intrinsics were made for another image size."""
         if (height, width) != (self.height, self.width):
             raise ValueError(
-                f"intrinsics do not fit the image: camera is {self.width}x{self.height} "
-                f"but the {what} is {width}x{height} (use Camera.scaled or RGBDFrame.resized)"
+                f"intrinsics do not fit the image: camera is {self.height}x{self.width} "
+                f"but the {what} is {height}x{width} (HxW) (use Camera.scaled or RGBDFrame.resized)"
             )
 
     def to_dict(self) -> dict[str, Any]:
@@ -281,8 +282,8 @@ class RGBDFrame:
     def valid_fraction(self) -> float:
         return float(self.valid.mean())
 
-    def resized(self, width: int, height: int) -> RGBDFrame:
-        """The frame at ``width`` x ``height`` with intrinsics from :meth:`Camera.scaled`.
+    def resized(self, height: int, width: int) -> RGBDFrame:
+        """The frame at ``height`` x ``width`` (height first) with intrinsics from :meth:`Camera.scaled`.
 
         RGB uses area (shrinking) or bilinear (enlarging) resampling; depth, validity, labels and normals use
         nearest neighbour (never mixing a valid depth with a hole or two objects).
@@ -290,7 +291,7 @@ class RGBDFrame:
         if (width, height) == (self.width, self.height):
             return replace(self)
         if width <= 0 or height <= 0:
-            raise ValueError(f"target size must be positive, got {width}x{height}")
+            raise ValueError(f"target size must be positive, got {height}x{width} (HxW)")
         src_v = _nearest_index(self.height, height)
         src_u = _nearest_index(self.width, width)
 
@@ -304,7 +305,7 @@ class RGBDFrame:
             rgb=rgb,
             depth=near(self.depth),
             valid=near(self.valid),
-            camera=self.camera.scaled(width, height),
+            camera=self.camera.scaled(height, width),
             labels=near(self.labels),
             normals=near(self.normals),
             name=self.name,

@@ -78,7 +78,7 @@ def check_input_size(height: int, width: int) -> None:
     if int(height) < MIN_SIZE or int(width) < MIN_SIZE:
         raise ValueError(
             f"the ResNet-18 encoder needs images of at least {MIN_SIZE}x{MIN_SIZE} pixels (it "
-            f"downsamples by 32); got {width}x{height}. Resize the frame (RGBDFrame.resized) first.")
+            f"downsamples by 32); got {height}x{width} (HxW). Resize the frame (RGBDFrame.resized) first.")
 
 
 def prepare_input(frame: RGBDFrame, normalisation: Normalisation) -> Tensor:
@@ -301,7 +301,7 @@ def predict_start(model: PrimitiveNet | str | os.PathLike, frame: RGBDFrame,
     size = (frame.height, frame.width) if size is None else (int(size[0]), int(size[1]))
     check_input_size(*size)
     norm = normalise(point_cloud(frame)[0])
-    view = frame if size == (frame.height, frame.width) else frame.resized(size[1], size[0])
+    view = frame if size == (frame.height, frame.width) else frame.resized(*size)
     dev = next(model.parameters()).device
     was = model.training
     model.eval()

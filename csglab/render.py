@@ -187,11 +187,11 @@ def render(prims: Primitives, camera: Camera, height: int | None = None, width: 
     height = camera.height if height is None else int(height)
     width = camera.width if width is None else int(width)
     if height <= 0 or width <= 0:
-        raise ValueError(f"image size must be positive, got {width}x{height}")
+        raise ValueError(f"image size must be positive, got {height}x{width} (HxW)")
     if not (min_step > 0 and 0 < step_scale <= 1 and max_steps >= 1 and bisect_steps >= 0 and chunk >= 1):
         raise ValueError("need min_step > 0, 0 < step_scale ≤ 1, max_steps ≥ 1, bisect_steps ≥ 0, chunk ≥ 1")
     if (height, width) != camera.shape:
-        camera = camera.scaled(width, height)
+        camera = camera.scaled(height, width)
     if normalisation is None:
         center, scale = np.zeros(3), 1.0
     else:

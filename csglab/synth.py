@@ -55,7 +55,7 @@ __all__ = [
 
 STREAMS = {"sample": 0, "train": 1, "val": 2, "test": 3}
 OBJECT_NAMES = ("cube_minus_cube", "donut", "box_with_hole", "table")
-DEFAULT_CAMERA = NYU_CAMERA.scaled(320, 240)
+DEFAULT_CAMERA = NYU_CAMERA.scaled(240, 320)
 _WALL_T = 0.1  # wall / floor slab thickness, metres
 
 
@@ -429,14 +429,14 @@ def render_scene(scene: Scene, camera: Camera | None = None, max_depth: float = 
     )
 
 
-def room_scene(seed: int, width: int = 320, height: int = 240, stream: str = "sample") -> RGBDFrame:
-    """Render :func:`make_room` ``(seed, stream)`` with NYU intrinsics scaled to width x height."""
-    return render_scene(make_room(seed, stream), NYU_CAMERA.scaled(width, height))
+def room_scene(seed: int, height: int = 240, width: int = 320, stream: str = "sample") -> RGBDFrame:
+    """Render :func:`make_room` ``(seed, stream)`` with NYU intrinsics scaled to height x width."""
+    return render_scene(make_room(seed, stream), NYU_CAMERA.scaled(height, width))
 
 
-def object_scene(name: str, width: int = 320, height: int = 240) -> RGBDFrame:
+def object_scene(name: str, height: int = 240, width: int = 320) -> RGBDFrame:
     """Render the object scene ``name`` (one of :data:`OBJECT_NAMES`) with NYU intrinsics."""
-    frame = render_scene(make_object_scene(name), NYU_CAMERA.scaled(width, height))
+    frame = render_scene(make_object_scene(name), NYU_CAMERA.scaled(height, width))
     frame.name = name
     return frame
 
@@ -449,8 +449,8 @@ def generate_rooms(
     out_dir: str | os.PathLike | None = None,
     stream: str = "train",
     start: int = 0,
-    width: int = 320,
     height: int = 240,
+    width: int = 320,
     progress: bool = True,
 ) -> Path:
     """Write rooms ``start .. start + n - 1`` of ``stream`` as frame folders (data format).
@@ -464,7 +464,7 @@ def generate_rooms(
         raise ValueError("stream 'sample' is reserved for data_samples; use 'train', 'val' or 'test'")
     root = Path(out_dir) if out_dir is not None else cache_dir() / f"rooms_{stream}_{width}x{height}"
     root.mkdir(parents=True, exist_ok=True)
-    cam = NYU_CAMERA.scaled(width, height)
+    cam = NYU_CAMERA.scaled(height, width)
     for seed in tqdm(range(start, start + n), desc=f"rooms ({stream})", disable=not progress):
         d = root / f"room_{seed:06d}"
         if (d / "camera.json").is_file():
@@ -509,10 +509,10 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--out", default=None, help="output folder (default: the csglab cache)")
     p.add_argument("--stream", default="train", choices=[s for s in STREAMS if s != "sample"])
     p.add_argument("--start", type=int, default=0)
-    p.add_argument("--width", type=int, default=320)
     p.add_argument("--height", type=int, default=240)
+    p.add_argument("--width", type=int, default=320)
     a = p.parse_args(argv)
-    print(generate_rooms(a.n, a.out, a.stream, a.start, a.width, a.height))
+    print(generate_rooms(a.n, a.out, a.stream, a.start, a.height, a.width))
 
 
 if __name__ == "__main__":

@@ -128,7 +128,7 @@ def _source_frames(source: str, n: int, size: tuple[int, int], split: str, nyu_m
             idx = np.arange(total) if split == "train" else np.arange(total)[::-1]
         if len(idx) < n:
             raise ValueError(f"NYUv2 {split} has {len(idx)} frames, {n} asked for")
-        return [load_nyu_mat(nyu_mat, int(i)).resized(w, h) for i in idx[:n]]
+        return [load_nyu_mat(nyu_mat, int(i)).resized(h, w) for i in idx[:n]]
     raise ValueError(f"source must be 'rooms' or 'nyu', got {source!r}")
 
 

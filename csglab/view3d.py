@@ -32,13 +32,13 @@ def to_pyvista(mesh: trimesh.Trimesh) -> pv.PolyData:
     return poly
 
 
-def mesh_image(meshes: trimesh.Trimesh | list[trimesh.Trimesh], window_size=(480, 400),
+def mesh_image(meshes: trimesh.Trimesh | list[trimesh.Trimesh], size: tuple[int, int] = (400, 480),
                view: tuple[float, float, float] = (1.6, 1.1, 2.2), colour: str | None = None,
                opacity: float = 1.0, edges: bool = False) -> np.ndarray:
-    """Render one or more meshes off-screen from direction ``view`` (towards the centre): (H, W, 3) uint8.
-    Meshes with face colours keep them unless ``colour`` is given."""
+    """Render one or more meshes off-screen from direction ``view`` (towards the centre) at ``size`` =
+    (H, W): (H, W, 3) uint8. Meshes with face colours keep them unless ``colour`` is given."""
     meshes = [meshes] if isinstance(meshes, trimesh.Trimesh) else list(meshes)
-    plotter = pv.Plotter(off_screen=True, window_size=list(window_size))
+    plotter = pv.Plotter(off_screen=True, window_size=[int(size[1]), int(size[0])])  # pyvista: (W, H)
     plotter.set_background("white")
     for m in meshes:
         poly = to_pyvista(m)
@@ -61,12 +61,13 @@ def primitives_image(prims: Primitives, resolution: int = 96, **kw) -> np.ndarra
     return mesh_image(M.extract(prims, resolution=resolution), **kw)
 
 
-def points_image(clouds: list[tuple[np.ndarray, np.ndarray]], window_size=(420, 330),
+def points_image(clouds: list[tuple[np.ndarray, np.ndarray]], size: tuple[int, int] = (330, 420),
                  eye: tuple[float, float, float] = (0.9, -1.3, -1.6), point_size: float = 2.0) -> np.ndarray:
-    """Render point clouds [(points (N, 3), rgb uint8 (N, 3)), …] off-screen: (H, W, 3) uint8.
+    """Render point clouds [(points (N, 3), rgb uint8 (N, 3)), …] off-screen at ``size`` = (H, W):
+    (H, W, 3) uint8.
 
     Points are in normalised camera coordinates (y down), seen from ``eye`` towards the origin."""
-    plotter = pv.Plotter(off_screen=True, window_size=list(window_size))
+    plotter = pv.Plotter(off_screen=True, window_size=[int(size[1]), int(size[0])])  # pyvista: (W, H)
     plotter.set_background("#e8ecf0")
     for pts, rgb in clouds:
         pts = np.asarray(pts, np.float32)

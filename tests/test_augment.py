@@ -14,7 +14,7 @@ from csglab.sampling import KIND_FREE, make_samples
 
 @pytest.fixture(scope="module")
 def room():
-    return synth.room_scene(5, 160, 120, stream="train")
+    return synth.room_scene(5, 120, 160, stream="train")
 
 
 def test_identity_crop_changes_nothing(room) -> None:

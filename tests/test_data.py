@@ -20,7 +20,7 @@ needs_real = pytest.mark.skipif(
 
 
 def _frame(h: int = 24, w: int = 32, depth: float = 2.0) -> RGBDFrame:
-    cam = NYU_CAMERA.scaled(w, h)
+    cam = NYU_CAMERA.scaled(h, w)
     d = np.full((h, w), depth, np.float32)
     d[0, 0] = 0.0
     return RGBDFrame(np.zeros((h, w, 3), np.uint8), d, d > 0, cam)
@@ -32,7 +32,7 @@ def _write_rgbd(tmp_path, rgb_hw=(24, 32), depth_hw=(24, 32), cam=None):
     mm = np.full(depth_hw, 1500, np.uint16)
     mm[:2] = 0
     Image.fromarray(mm).save(tmp_path / "depth.png")
-    cam = cam or NYU_CAMERA.scaled(depth_hw[1], depth_hw[0])
+    cam = cam or NYU_CAMERA.scaled(*depth_hw)
     (tmp_path / "camera.json").write_text(json.dumps(cam.to_dict()))
     return tmp_path / "rgb.png", tmp_path / "depth.png", tmp_path / "camera.json"
 
@@ -56,7 +56,7 @@ def test_camera_dict_round_trip_ignores_extra_keys():
 
 
 def test_rays_project_back_to_their_pixel_centres():
-    cam = NYU_CAMERA.scaled(320, 240)
+    cam = NYU_CAMERA.scaled(240, 320)
     r = cam.rays()
     assert r.shape == (240, 320, 3) and np.all(r[..., 2] == 1)
     uv = cam.project(r.reshape(-1, 3).astype(np.float64) * 3.0)
@@ -66,7 +66,7 @@ def test_rays_project_back_to_their_pixel_centres():
 
 
 def test_scaled_maps_image_boundary_and_centre_consistently():
-    cam = NYU_CAMERA.scaled(320, 240)
+    cam = NYU_CAMERA.scaled(240, 320)
     assert cam.fx == pytest.approx(518.86 / 2) and cam.fy == pytest.approx(519.47 / 2)
     # The image edge u = -0.5 stays the edge; 3-D point projections scale by exactly 1/2
     # in the (u + 0.5) frame.
@@ -74,7 +74,7 @@ def test_scaled_maps_image_boundary_and_centre_consistently():
     u640 = NYU_CAMERA.project(p)[0]
     u320 = cam.project(p)[0]
     np.testing.assert_allclose(u320 + 0.5, (u640 + 0.5) / 2, atol=1e-9)
-    assert NYU_CAMERA.scaled(640, 480) == NYU_CAMERA
+    assert NYU_CAMERA.scaled(480, 640) == NYU_CAMERA
 
 
 @pytest.mark.parametrize(
@@ -114,13 +114,13 @@ def test_frame_masks_invalid_and_reports_size():
 def test_bad_depth_raises(bad, msg):
     with pytest.raises(ValueError, match=msg):
         RGBDFrame(np.zeros((24, 32, 3), np.uint8), bad, np.ones((24, 32), bool),
-                  NYU_CAMERA.scaled(32, 24))
+                  NYU_CAMERA.scaled(24, 32))
 
 
 def test_rgb_depth_size_mismatch_raises():
     with pytest.raises(ValueError, match="different sizes"):
         RGBDFrame(np.zeros((24, 30, 3), np.uint8), np.ones((24, 32), np.float32),
-                  np.ones((24, 32), bool), NYU_CAMERA.scaled(32, 24))
+                  np.ones((24, 32), bool), NYU_CAMERA.scaled(24, 32))
 
 
 def test_camera_not_fitting_frame_raises():
@@ -132,8 +132,8 @@ def test_camera_not_fitting_frame_raises():
 def test_resized_keeps_geometry():
     f = _frame(48, 64)
     f.labels = np.arange(48 * 64, dtype=np.int32).reshape(48, 64)
-    g = f.resized(32, 24)
-    assert (g.height, g.width) == (24, 32) and g.camera == f.camera.scaled(32, 24)
+    g = f.resized(24, 32)
+    assert (g.height, g.width) == (24, 32) and g.camera == f.camera.scaled(24, 32)
     # Nearest neighbour: each output label is one of the input labels, and rays through
     # the chosen source pixel and the output pixel differ by under one output pixel.
     src = g.labels.ravel()
@@ -231,7 +231,7 @@ def test_real_nyu_frame_valid_fraction_and_range():
     d = f.depth[f.valid]
     assert d.min() >= 0.5 and d.max() <= 10.0
     assert d.max() == pytest.approx(6.625, abs=1e-3)
-    g = f.resized(320, 240)
+    g = f.resized(240, 320)
     assert g.valid_fraction == pytest.approx(0.733, abs=0.005)
 
 
@@ -265,7 +265,7 @@ def _fake_nyu(path, n=3, h=12, w=16):
 
 def test_load_nyu_mat_layout(tmp_path):
     depths = _fake_nyu(tmp_path / "nyu.mat")
-    cam = NYU_CAMERA.scaled(16, 12)
+    cam = NYU_CAMERA.scaled(12, 16)
     f = data.load_nyu_mat(tmp_path / "nyu.mat", 1, camera=cam)
     assert f.rgb.shape == (12, 16, 3) and f.depth.shape == (12, 16)
     np.testing.assert_allclose(f.depth, depths[1].T)

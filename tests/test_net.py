@@ -25,7 +25,7 @@ def _frame(h: int = 48, w: int = 64) -> RGBDFrame:
     depth = (2.0 + rng.random((h, w))).astype(np.float32)
     depth[:3, :3] = 0.0
     rgb = rng.integers(0, 255, (h, w, 3), dtype=np.uint8)
-    return RGBDFrame(rgb, depth, depth > 0, NYU_CAMERA.scaled(w, h))
+    return RGBDFrame(rgb, depth, depth > 0, NYU_CAMERA.scaled(h, w))
 
 
 @pytest.fixture(scope="module")

@@ -37,7 +37,7 @@ def real_frame():
     f = data.load_real_frame()
     if f is None:
         pytest.skip("shared real RGB-D frame absent")
-    return f.resized(320, 240)
+    return f.resized(240, 320)
 
 
 def _pixel_of(points_metric: np.ndarray, cam: data.Camera) -> tuple[np.ndarray, np.ndarray]:
@@ -169,7 +169,7 @@ def test_subsample(samples):
 
 
 def test_gt_normals_match_mesh_normals():
-    f = synth.room_scene(1, 160, 120)
+    f = synth.room_scene(1, 120, 160)
     n = gt_normals(f)
     good = np.linalg.norm(n, axis=-1) > 0
     assert good.mean() > 0.95

@@ -16,7 +16,7 @@ from csglab.sampling import point_cloud
 @pytest.fixture(scope="module")
 def room():
     scene = synth.make_room(0)
-    return scene, synth.render_scene(scene, NYU_CAMERA.scaled(320, 240))
+    return scene, synth.render_scene(scene, NYU_CAMERA.scaled(240, 320))
 
 
 def _max_mesh_distance(points: np.ndarray, mesh: trimesh.Trimesh, n: int = 1500) -> float:
@@ -27,7 +27,7 @@ def _max_mesh_distance(points: np.ndarray, mesh: trimesh.Trimesh, n: int = 1500)
 
 def test_room_frame_contents(room):
     scene, f = room
-    assert (f.height, f.width) == (240, 320) and f.camera == NYU_CAMERA.scaled(320, 240)
+    assert (f.height, f.width) == (240, 320) and f.camera == NYU_CAMERA.scaled(240, 320)
     assert f.rgb.dtype == np.uint8 and f.valid.all()
     assert set(np.unique(f.labels)) <= set(f.classes) and {"floor", "wall"} <= set(f.classes.values())
     assert {"table", "shelf", "chair"} <= {o.cls for o in scene.objects}
@@ -83,7 +83,7 @@ def test_deterministic_and_streams_independent():
 def test_object_scenes(name):
     mesh = synth.object_mesh(name)
     assert mesh.is_watertight and mesh.volume > 0 and abs(mesh.bounds[0, 2]) < 1e-9
-    f = synth.object_scene(name, 160, 120)
+    f = synth.object_scene(name, 120, 160)
     assert 0.2 < f.valid_fraction < 1.0  # rays missing the floor patch are holes
     obj = [i for i, c in f.classes.items() if c == name]
     assert len(obj) == 1 and (f.labels == obj[0]).mean() > 0.03
@@ -131,7 +131,7 @@ def test_generate_rooms_into_cache(tmp_path, monkeypatch):
 
 
 def test_fallback_ray_caster_matches_embree(monkeypatch):
-    scene, cam = synth.make_room(2), NYU_CAMERA.scaled(40, 30)
+    scene, cam = synth.make_room(2), NYU_CAMERA.scaled(30, 40)
     fast = synth.render_scene(scene, cam)
     monkeypatch.setattr(trimesh.ray, "has_embree", False)
     slow = synth.render_scene(scene, cam)

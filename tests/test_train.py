@@ -81,7 +81,7 @@ def test_train_deterministic_resume_and_overwrite(tmp_path, cache, trained) -> N
     # the checkpoint holds the full config and loads to the same predictions
     model, ckpt = load_checkpoint(a.checkpoint, 4, 1, 6)
     assert TrainConfig.from_dict(ckpt["config"]) == _cfg(steps=4)
-    frame = synth.room_scene(0, W, H)  # a data_samples-stream room: never in training
+    frame = synth.room_scene(0, H, W)  # a data_samples-stream room: never in training
     p0 = predict_start(a.model, frame)
     p1 = predict_start(a.checkpoint, frame)
     assert torch.equal(p0.center, p1.center) and torch.equal(p0.offsets, p1.offsets)
@@ -114,7 +114,7 @@ def test_cli_train_and_fit_from_checkpoint(tmp_path, cache, trained, capsys) -> 
     assert main(["train", "--k-total", "4", "--size", "16x16", "--out", str(tmp_path / "x")]) == 2
     assert "at least 32x32" in capsys.readouterr().err
     # fit --checkpoint on a data_samples room (never in training), polishing the network's prediction
-    fit = ["fit", "--sample", "room_001", "--size", f"{W}x{H}", "--k-total", "4", "--k-neg", "1",
+    fit = ["fit", "--sample", "room_001", "--size", f"{H}x{W}", "--k-total", "4", "--k-neg", "1",
            "--checkpoint", str(trained.checkpoint), "--steps", "2", "--n-free", "2000",
            "--mesh-resolution", "24", "--quiet", "--out", str(tmp_path / "fit")]
     assert main(fit) == 0

@@ -29,17 +29,17 @@ def test_smoothing_figure_and_app():
 
 
 def test_mesh_image_off_screen(cube_minus_cube):
-    img = view3d.primitives_image(cube_minus_cube, resolution=24, window_size=(120, 100))
+    img = view3d.primitives_image(cube_minus_cube, resolution=24, size=(100, 120))
     assert img.shape == (100, 120, 3) and img.dtype == np.uint8
     assert img.min() < 200  # something other than the white background was drawn
-    img2 = view3d.mesh_image([view3d.M.box_with_hole(), view3d.M.table()], window_size=(80, 60),
+    img2 = view3d.mesh_image([view3d.M.box_with_hole(), view3d.M.table()], size=(60, 80),
                              colour="red")
     assert img2.shape == (60, 80, 3)
 
 
 def test_points_image():
     pts = np.random.default_rng(0).uniform(-0.5, 0.5, (200, 3))
-    img = view3d.points_image([(pts, np.full((200, 3), 200, np.uint8))], window_size=(90, 70))
+    img = view3d.points_image([(pts, np.full((200, 3), 200, np.uint8))], size=(70, 90))
     assert img.shape == (70, 90, 3)
     with pytest.raises(ValueError, match="matching N"):
         view3d.points_image([(pts, np.zeros((3, 3), np.uint8))])
