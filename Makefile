@@ -10,7 +10,7 @@ ROOT_FLAG := $(if $(filter 0,$(shell id -u)),--allow-root,)
 TEST_ENV := CSGLAB_QUICK=1 VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow PYVISTA_OFF_SCREEN=true \
 	MPLBACKEND=Agg PYTHONHASHSEED=0
 
-.PHONY: lab test unit notebooks lint bench clean demo gltf-validator
+.PHONY: lab test unit notebooks lint bench clean zoo demo gltf-validator
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -48,6 +48,13 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	@for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b; done
+
+# The zoo of network starts for notebook 06 / `ensemble --zoo`: the paper's 18 configurations, ZOO_MINUTES each
+ZOO_MINUTES ?= 2
+zoo: $(STAMP)
+	@echo "training 18 networks x $(ZOO_MINUTES) min (about $$((18 * $(ZOO_MINUTES) + 3)) minutes on a laptop CPU)" \
+		"into $${CSGLAB_CACHE:-$$HOME/.cache/csglab}/zoo; interrupt and rerun to resume"
+	$(BIN)/python -m csglab train-zoo --out "$${CSGLAB_CACHE:-$$HOME/.cache/csglab}/zoo" --minutes-per-model $(ZOO_MINUTES)
 
 clean:
 	rm -rf $(VENV) .pytest_cache
