@@ -1,4 +1,4 @@
-"""Timings of the data path (issue 3 targets on a 2-core CPU): one 240x320 room scene
+"""Timings of the data path (targets on a 2-core CPU): one 240x320 room scene
 generated and rendered (<= 2 s) and ``make_samples`` on a 240x320 frame (<= 0.5 s).
 
 Prints one JSON object; each number is the median of ``--repeats`` runs, in seconds.

@@ -1,6 +1,6 @@
-"""Random-start descent over data_samples rooms (issue 4 must-show): (24, 8), 1000 steps, 8 rooms, mean
-AbsRel ≤ 0.06 and every metric finite; the real NYU frame's metrics; negatives at equal budget, (12, 4) vs
-(12, 0) and (24, 8) vs (24, 0) over the same rooms.
+"""Random-start descent over data_samples rooms (paper supp. "Primitives by Descent Alone"): (24, 8),
+1000 steps, 8 rooms, target mean AbsRel ≤ 0.06 and every metric finite; the real NYU frame's metrics;
+negatives at equal budget, (12, 4) vs (12, 0) and (24, 8) vs (24, 0) over the same rooms.
 
 Each run: `csglab.fit.random_start` (seeded, centres on the samples) → `csglab.fit.polish` (the paper's
 schedule) → `csglab.metrics.score` at 320×240. Slow (minutes per run on a 2-core CPU): run it in the

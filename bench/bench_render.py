@@ -1,4 +1,4 @@
-"""Render speed and memory: (36, 12) primitives at 240×320 (must-show: ≤ 2 s, ≤ 2 GB on a 2-core CPU).
+"""Render speed and memory: (36, 12) primitives at 240×320 (target: ≤ 2 s, ≤ 2 GB on a 2-core CPU).
 
 The primitives are a random start placed in a data_samples room (`csglab.fit.random_start` with the
 room's samples), so the rays meet a scene-like clutter of boxes. Prints JSON: the median and every

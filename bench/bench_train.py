@@ -1,4 +1,5 @@
-"""Training throughput of the network start, and (with --compare) the issue's must-show experiment.
+"""Training throughput of the network start, and (with --compare) network start against random start
+(paper Fig. FineTune12).
 
 Default: images per second of full training steps at 120×160 with bf16 autocast — augmentation,
 samples, the paper's losses, forward, backward and the AdamW step all included — for a (12, 4)
@@ -8,7 +9,7 @@ model; the median of ``--repeats`` timed runs of ``--steps`` steps after ``--war
 the held-out ``data_samples`` rooms (never produced by the training stream) compare the mean depth
 AbsRel of network start + 50 polishing steps against random start + 200 steps. Prints JSON.
 ``--segments K`` trains K × ``--minutes`` (each segment resumes the last) and scores the network
-start after each: the must-show's gap against training time.
+start after each: the gap against training time.
 
     .venv/bin/python bench/bench_train.py [--batch 32] [--repeats 3]
     .venv/bin/python bench/bench_train.py --compare [--minutes 5] [--segments 4] [--out DIR]

@@ -1,5 +1,5 @@
 """The network start: an RGB-D encoder-decoder that regresses primitives (paper Sec. Implementation
-Details; DESIGN.md, Network).
+Details).
 
 Architecture, as in the paper::
 

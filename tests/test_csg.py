@@ -6,7 +6,7 @@ from csglab.csg import NO_NEGATIVE, face_triples, max_face_labels, occupancy, sd
 
 
 def test_cube_minus_cube_occupancy(cube_minus_cube):
-    """The issue's must-show points for C − C′."""
+    """C − C′ is occupied in C away from C′ (below it, beside it) and empty in C ∩ C′ and in C′ alone."""
     pts = torch.tensor([[-0.25, -0.25, -0.25], [0.25, 0.25, -0.25], [0.25, 0.25, 0.25], [0.75, 0.75, 0.75]])
     o = occupancy(cube_minus_cube, pts)
     assert o[0] >= 0.99 and o[1] >= 0.99

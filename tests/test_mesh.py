@@ -7,7 +7,8 @@ from csglab import mesh as M
 
 
 def test_cube_minus_cube_mesh_volume(cube_minus_cube):
-    """The issue's must-show: volume within 2% of the exact 0.875 at resolution 128, watertight."""
+    """Marching cubes of C − C′ at resolution 128 is watertight, in world coordinates, and its volume is
+    within 2% of the exact 1 − 1/8 = 0.875."""
     m = M.extract(cube_minus_cube, resolution=128)
     assert isinstance(m, trimesh.Trimesh)
     assert m.is_watertight
