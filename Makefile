@@ -7,10 +7,11 @@ JUPYTER_ARGS ?=
 # root (containers, CI) needs --allow-root; nobody else gets it
 ROOT_FLAG := $(if $(filter 0,$(shell id -u)),--allow-root,)
 # Headless rendering for pyvista / VTK (EGL, no display), quick sizes for the notebook tests.
-TEST_ENV := CSGLAB_QUICK=1 VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow PYVISTA_OFF_SCREEN=true \
-	MPLBACKEND=Agg PYTHONHASHSEED=0
+# FULL_ENV: the same without CSGLAB_QUICK, for the notebooks at their full classroom setting.
+FULL_ENV := VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow PYVISTA_OFF_SCREEN=true MPLBACKEND=Agg PYTHONHASHSEED=0
+TEST_ENV := CSGLAB_QUICK=1 $(FULL_ENV)
 
-.PHONY: lab test unit notebooks lint bench clean zoo demo gltf-validator
+.PHONY: lab test test-full unit notebooks lint bench clean zoo demo gltf-validator
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -42,6 +43,10 @@ unit: $(STAMP)
 
 notebooks: $(STAMP)
 	$(TEST_ENV) $(BIN)/pytest --nbval-lax notebooks
+
+# every notebook at its full setting (no CSGLAB_QUICK): what a classroom runs; see the README's run times
+test-full: $(STAMP)
+	$(FULL_ENV) $(BIN)/pytest --nbval-lax notebooks
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
