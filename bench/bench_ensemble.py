@@ -3,13 +3,16 @@
 
     .venv/bin/python bench/bench_ensemble.py [--runs 1] [--steps 200] [--configs paper] [--sample room_000]
                                              [--threads N] [--grouping]
+    .venv/bin/python bench/bench_ensemble.py --study 120x160 [--n-free 200000]
 
 `csglab.ensemble.ensemble(strategy="both")`: 18 random starts (or --configs), each polished ``--steps``
 steps (`csglab.fit.polish` defaults, 1M free-space samples drawn), rendered and scored; S→R's cost is
 its starts + misclassified scoring + one polish, render and score. Prints one JSON object: seconds per
 stage (medians over ``--runs``), S→R and R→S AbsRel and seconds per frame, the process's peak RSS.
 ``--grouping``: also times 3 starts of one configuration polished in one batched call against 3
-separate calls (what `polish_grouped` gains from sharing a call). Target (issue 12): R→S ≤ 60 s,
+separate calls (what `polish_grouped` gains from sharing a call). ``--study HxW``: instead, R→S and
+S→R over all data_samples rooms and the real frame at HxW (mean AbsRel per strategy, per configuration,
+the positives-only R→S, the share of frames won by a model with negatives). Target (issue 12): R→S ≤ 60 s,
 peak memory ≤ 4 GB on the 2-core machine.
 """
 
@@ -44,6 +47,35 @@ def _grouping(frame, steps: int, config=(24, 8)) -> dict:
             "separate_seconds": round(separate, 2), "speedup": round(separate / batched, 2)}
 
 
+def _study(configs, size: tuple[int, int], steps: int, n_free: int) -> dict:
+    """Issue 12's "must show" at kit scale: R→S and S→R over every data_samples room and the real frame."""
+    from csglab.data import list_samples, load_real_frame
+
+    frames = [load_sample(n).resized(size[1], size[0]) for n in list_samples() if n.startswith("room_")]
+    real = load_real_frame()
+    if real is not None:
+        frames.append(real.resized(size[1], size[0]))
+    res = ensemble(frames, configs, strategy="both", steps=steps, n_free=n_free, keep_renderings=False)
+    t, ch = res.table, res.choices
+    pos = t[t.k_neg == 0]
+    pos_r2s = pos.loc[pos.groupby("frame").absrel.idxmin()]
+    r2s, s2r = ch[ch.strategy == "r2s"], ch[ch.strategy == "s2r"]
+    return {"frames": len(frames), "size": list(size), "steps": steps, "n_free": n_free,
+            "start": sorted(set(t.start)),
+            "r2s_absrel": round(float(r2s.absrel.mean()), 4),
+            "s2r_absrel": round(float(s2r.absrel.mean()), 4),
+            "pos_r2s_absrel": round(float(pos_r2s.absrel.mean()), 4),
+            "per_config_absrel": {c: round(float(a), 4) for c, a in res.per_config().absrel.items()},
+            "r2s_seconds_per_frame": round(float(r2s.seconds.mean()), 2),
+            "s2r_seconds_per_frame": round(float(s2r.seconds.mean()), 2),
+            "r2s_share_with_negatives": round(float((r2s.k_neg > 0).mean()), 3),
+            "s2r_share_with_negatives": round(float((s2r.k_neg > 0).mean()), 3),
+            "r2s_choices": r2s.config.value_counts().to_dict(),
+            "s2r_choices": s2r.config.value_counts().to_dict(),
+            "seconds_stages": {k: round(v, 1) for k, v in res.seconds.items()},
+            "peak_rss_mb": round(peak_rss_mb())}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=1)
@@ -52,10 +84,19 @@ def main() -> None:
     ap.add_argument("--sample", default="room_000")
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     ap.add_argument("--grouping", action="store_true", help="also time batched vs separate polish calls")
+    ap.add_argument("--study", metavar="HxW", default=None,
+                    help="instead: R→S and S→R over all 24 data_samples rooms + the real frame at this size")
+    ap.add_argument("--n-free", type=int, default=1_000_000, help="free-space samples drawn (--study)")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     configs = parse_configs(args.configs)
+    if args.study:
+        from csglab.data import parse_size
+
+        print(json.dumps({"benchmark": f"ensemble study, {len(configs)} models",
+                          **_study(configs, parse_size(args.study), args.steps, args.n_free)}))
+        return
     frame = load_sample(args.sample)
     if (frame.height, frame.width) != (240, 320):
         frame = frame.resized(240, 320)
