@@ -205,19 +205,30 @@ def _label_codes(triples: torch.Tensor | np.ndarray, faces: int, k_pos: int) -> 
     return t[:, 0] + faces * (t[:, 1] + k_pos * (t[:, 2] + 1))
 
 
-def _polytope_crossings(p: Primitives, pn: np.ndarray, origin: np.ndarray, chunk: int = 8192
-                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Where the segments from the points pn (N, 3) to the camera ``origin`` cross a face polygon of a
-    (sharp) polytope, positives and negatives alike: (point index (M,), crossing points (M, 3),
-    primitive index (M,), face index (M,)). Face i of primitive k is crossed at y + λ(o − y),
-    λ = −h_i(y)/(n_i·(o − y)) ∈ (0, 1], when every other halfspace of k is ≤ 0 there. Bounding spheres
-    skip far pairs."""
+def _lse(h: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """Φ = LSE(δ·h)/δ over the last axis, max-shifted (h (m, f), δ (m,))."""
+    hm = h.max(-1)
+    return hm + np.log(np.exp(delta[:, None] * (h - hm[:, None])).sum(-1)) / delta
+
+
+def _primitive_crossings(p: Primitives, pn: np.ndarray, origin: np.ndarray, chunk: int = 8192,
+                         iters: int = 40) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Where the segments from the points pn (N, 3) to the camera ``origin`` cross the boundary Φ_k = 0
+    of a smoothed primitive k, positives and negatives alike: (point index (M,), crossing points (M, 3),
+    primitive index (M,), its most active face there (M,)).
+
+    Along x(λ) = y + λ(o − y), g(λ) = Φ_k(x(λ)) is convex (a log-sum-exp of affine functions), so it has
+    at most two roots. The smoothed primitive lies inside its sharp polytope, so only λ ∈ [a, b], the
+    segment clipped to the polytope (Cyrus–Beck: h_i(y) + λ n_i·(o − y) ≤ 0 for every face), can hold
+    them; golden-section search finds g's minimum on [a, b] and bisection the roots on either side of it,
+    each to (b − a)·0.62^iters. Bounding spheres skip far pairs first."""
     normals, bias = p.normals.numpy(), face_bias(p.normals, p.offsets, p.center).numpy()  # (K, f, 3), (K, f)
+    delta_k = p.sharpness.numpy()
     try:
         centres, radii = (t.numpy().astype(np.float64) for t in bounding_spheres(p._replace(k_neg=0)))
     except ValueError:  # an unbounded polytope: test every pair
         centres, radii = p.center.numpy(), np.full(p.k_total, np.inf)
-    idx, pts, owner, face = [], [], [], []
+    out = []
     for s in range(0, len(pn), chunk):
         y = pn[s:s + chunk]
         v = origin - y  # (n, 3)
@@ -228,52 +239,87 @@ def _polytope_crossings(p: Primitives, pn: np.ndarray, origin: np.ndarray, chunk
         hy = np.einsum("mfc,mc->mf", normals[k_i], y[n_i]) + bias[k_i]  # (m, f)
         hv = np.einsum("mfc,mc->mf", normals[k_i], v[n_i])
         with np.errstate(divide="ignore", invalid="ignore"):
-            lam_f = -hy / hv  # (m, f)
-        ok = np.isfinite(lam_f) & (lam_f > 0) & (lam_f <= 1)
-        other = hy[:, None, :] + np.where(ok, lam_f, 0)[..., None] * hv[:, None, :]  # (m, f, f)
-        ok &= other.max(-1) <= 1e-7
-        m, f = np.nonzero(ok)
-        idx.append(s + n_i[m])
-        pts.append(y[n_i[m]] + lam_f[m, f, None] * v[n_i[m]])
-        owner.append(k_i[m])
-        face.append(f)
-    return (np.concatenate(idx), np.concatenate(pts).reshape(-1, 3), np.concatenate(owner),
-            np.concatenate(face))
+            lam_f = -hy / hv
+        lo = np.maximum(0.0, np.where(hv < 0, lam_f, -np.inf).max(-1))
+        hi = np.minimum(1.0, np.where(hv > 0, lam_f, np.inf).min(-1))
+        ok = (lo < hi) & ~((hv == 0) & (hy > 0)).any(-1)
+        # widened by 1e-7 (clipped to the segment) so that g > 0 at an end that is off the polytope
+        lo, hi = np.maximum(lo - 1e-7, 0.0), np.minimum(hi + 1e-7, 1.0)
+        n_i, k_i, hy, hv, lo, hi = n_i[ok], k_i[ok], hy[ok], hv[ok], lo[ok], hi[ok]
+        delta = delta_k[k_i]
+
+        def g(lam, hy=hy, hv=hv, delta=delta):
+            return _lse(hy + lam[:, None] * hv, delta)
+
+        ga, gb = lo.copy(), hi.copy()  # golden-section search for the minimum of the convex g
+        r = (math.sqrt(5) - 1) / 2
+        for _ in range(iters):
+            x1, x2 = gb - r * (gb - ga), ga + r * (gb - ga)
+            left = g(x1) < g(x2)
+            gb, ga = np.where(left, x2, gb), np.where(left, ga, x1)
+        lam_min = (ga + gb) / 2
+        inside = g(lam_min) < 0
+        for end in (lo, hi):  # a root between the minimum and each end where g changes sign
+            sel = inside & (g(end) > 0)
+            a_, b_ = lam_min[sel], end[sel]  # g(a_) < 0 < g(b_)
+            hy_s, hv_s, d_s = hy[sel], hv[sel], delta[sel]
+            for _ in range(iters):
+                mid = (a_ + b_) / 2
+                neg = _lse(hy_s + mid[:, None] * hv_s, d_s) < 0
+                a_, b_ = np.where(neg, mid, a_), np.where(neg, b_, mid)
+            root = (a_ + b_) / 2
+            ni = n_i[sel]
+            out.append((s + ni, y[ni] + root[:, None] * v[ni], k_i[sel],
+                        (hy_s + root[:, None] * hv_s).argmax(-1)))
+    if not out:
+        return np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0, np.int64)
+    return tuple(np.concatenate(parts) for parts in zip(*out, strict=True))
+
+
+def _triples(ev: CSGEvaluator, points: np.ndarray, chunk: int = 65_536) -> np.ndarray:
+    """`csglab.csg.face_triples` at points (N, 3) by the evaluator, in chunks: (N, 3) int64."""
+    parts = [ev.surface(torch.from_numpy(points[i:i + chunk].astype(np.float32)))[1].numpy()
+             for i in range(0, len(points), chunk)]
+    return np.concatenate(parts) if parts else np.zeros((0, 3), np.int64)
 
 
 def _kluger_occluded(prims: Primitives, pn: np.ndarray, origin: np.ndarray, verts: np.ndarray,
-                     faces: np.ndarray) -> np.ndarray:
+                     faces: np.ndarray, d_near: np.ndarray) -> np.ndarray:
     """d_occ (normalised units) in Kluger et al.'s sense: the largest, over the surface faces that the
     segment from y to the camera crosses, of the straight-line distance from y to that face (module
-    docstring)."""
+    docstring). A crossing x with |y − x| ≤ d_near(y) cannot raise max(d_near, d_occ) (the distance to
+    x's face is at most |y − x|) and is skipped; so d_occ is exact only where it exceeds d_near."""
     p = prims.detach().to("cpu", torch.float64)
-    idx, cross, owner, face = _polytope_crossings(p, pn, origin)
+    idx, cross, owner, face = _primitive_crossings(p, pn, origin)
     d_occ = np.zeros(len(pn))
+    reach = np.linalg.norm(pn[idx] - cross, axis=-1)  # |y − x|
+    keep = reach > d_near[idx]
+    idx, cross, owner, face, reach = idx[keep], cross[keep], owner[keep], face[keep], reach[keep]
     if not len(idx):
         return d_occ
     ev = CSGEvaluator(prims.detach().to("cpu", torch.float32))
+    tol = 1e-4  # x is on its primitive's boundary; float32 sdf
     with torch.no_grad():
-        c32 = torch.from_numpy(cross.astype(np.float32))
-        on = np.abs(ev.sdf(c32, 65_536).numpy()) <= math.log(p.faces) / p.sharpness.numpy()[owner] + 1e-5
-        idx, cross, face, owner = idx[on], cross[on], face[on], owner[on]
-        if not len(idx):
-            return d_occ
-        # The crossed face's label: (i, k, none) on positive k; (i, the positive it carves, k) on negative k.
-        j = ev.surface(c32[torch.from_numpy(on)])[1][:, 1].numpy()
-        neg = owner >= p.k_pos
-        triples = np.stack((face, np.where(neg, j, owner), np.where(neg, owner - p.k_pos, -1)), 1)
-        code = _label_codes(triples, p.faces, p.k_pos)
-        tri_code = (_label_codes(ev.surface(torch.from_numpy(verts[faces].mean(1).astype(np.float32)))[1],
-                                 p.faces, p.k_pos) if len(faces) else np.zeros(0, np.int64))
-    dist = np.linalg.norm(pn[idx] - cross, axis=-1)  # fallback: the crossing itself (an upper bound)
+        sdf = ev.sdf(torch.from_numpy(cross.astype(np.float32)), 65_536, near=tol).numpy()
+    on = np.abs(sdf) <= tol  # on the CSG surface: not buried, not carved away
+    idx, cross, face, owner, reach = idx[on], cross[on], face[on], owner[on], reach[on]
+    if not len(idx):
+        return d_occ
+    # The crossed face's label: (i, k, none) on positive k; (i, the positive it carves, k) on negative k.
+    neg = owner >= p.k_pos
+    j = owner.copy()
+    with torch.no_grad():
+        if neg.any():
+            j[neg] = _triples(ev, cross[neg])[:, 1]
+        tri_code = _label_codes(_triples(ev, verts[faces].mean(1)), p.faces, p.k_pos)
+    code = _label_codes(np.stack((face, j, np.where(neg, owner - p.k_pos, -1)), 1), p.faces, p.k_pos)
+    dist = reach  # x is on its face, so the distance to the face is at most |y − x|
     order = np.argsort(tri_code, kind="stable")
-    starts = np.searchsorted(tri_code[order], code, side="left")
-    ends = np.searchsorted(tri_code[order], code, side="right")
+    sorted_code = tri_code[order]
     for c in np.unique(code):
-        sel = code == c
-        lo, hi = starts[sel][0], ends[sel][0]
+        lo, hi = np.searchsorted(sorted_code, c, side="left"), np.searchsorted(sorted_code, c, side="right")
         if hi > lo:
-            # x is on its face, so the distance to the face is at most |y − x|
+            sel = code == c
             dist[sel] = np.minimum(dist[sel], point_mesh_distance(pn[idx[sel]], verts, faces[order[lo:hi]]))
     np.maximum.at(d_occ, idx, dist)
     return d_occ
@@ -296,7 +342,7 @@ def oa_distances(frame: RGBDFrame, rendering: Rendering, prims: Primitives,
     verts, faces, d_near = _surface_and_near(prims, pn, resolution, pad)
     if mode == "kluger":
         origin = norm.to_normalised(np.zeros((1, 3)))[0]
-        d_occ = _kluger_occluded(prims, pn, origin, verts, faces) / norm.scale
+        d_occ = _kluger_occluded(prims, pn, origin, verts, faces, d_near) / norm.scale
         return np.maximum(d_near / norm.scale, d_occ)
     ray_len = np.linalg.norm(frame.camera.rays(), axis=-1)[frame.valid]
     hit = rendering.mask[frame.valid]

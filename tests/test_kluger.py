@@ -25,7 +25,8 @@ def rot_y(deg: float) -> np.ndarray:
 GT_BOXES = [((0, 0.40, 3.2), (4, 0.3, 6.0)), ((0, -1.45, 6.45), (4, 3.4, 0.5)),
             ((-1.65, -1.45, 3.2), (0.3, 3.4, 6.0)), ((0.3, 0.0, 2.5), (0.5, 0.5, 0.5))]
 # A disjoint sharp fit: the floor raised 3 cm, the back wall 10 cm closer, the left wall turned 3°, the box
-# moved and turned 20°.
+# moved and turned 20°. Sharpness 3e4 rounds edges by log(2)/δ ≈ 0.2 mm only: a line grazing an edge
+# crosses the kit's primitive where it crosses Kluger's cuboid.
 FIT = [((0.1, 0.37, 3.1), (3.6, 0.3, 5.8), None), ((0, -1.6, 6.35), (4, 3.5, 0.5), None),
        ((-1.6, -1.5, 3.0), (0.3, 3.3, 5.6), rot_y(3)), ((0.4, -0.12, 2.35), (0.45, 0.5, 0.45), rot_y(20))]
 
@@ -37,7 +38,7 @@ def grazing():
     norm = normalise(y)
     prims = Primitives.cuboid(np.array([(np.array(c) - norm.center) * norm.scale for c, _, _ in FIT]),
                               np.array([np.array(s) * norm.scale for _, s, _ in FIT]),
-                              np.stack([np.eye(3) if r is None else r for *_, r in FIT]), sharpness=3000.0)
+                              np.stack([np.eye(3) if r is None else r for *_, r in FIT]), sharpness=30000.0)
     yn = norm.to_normalised(y)
     cell = float((yn.max(0) - yn.min(0) + 2 * PAD).max()) / RES / norm.scale  # the meshing grid, metres
     return gt, y, norm, prims, render(prims, CAM, normalisation=norm), cell
