@@ -24,16 +24,19 @@ scores: relative error |0 − d|/d = 1 and normal angle arccos(0) = 90°.
       centroids). Error ≈ the grid's interpolation error, well under one voxel on faces.
     - d_occ (``mode="kluger"``, the default): a face is a face-label patch of the CSG surface (triple
       (face i, positive j, negative k), `csglab.csg.face_triples`). The segment from y to the camera o
-      is crossed where it meets a face polygon of a sharp polytope, x = y + λ(o − y) with
-      λ = −h_i(y)/(n_i·(o − y)) ∈ (0, 1] and every other halfspace of that polytope ≤ 0 at x, and x lies
-      on the CSG surface (|sdf(x)| ≤ log(f)/δ: buried or carved-away faces do not occlude). The
-      crossing's face is (i, k, none) on positive k, (i, j, k) on negative k carving positive j (the
-      label `face_triples` gives x); the distance from y to it is the exact distance to
-      the mesh triangles carrying that label, capped by |y − x| (x is on the face). For
-      disjoint sharp cuboids this is Kluger et al.'s formula (tests/kluger_reference.py checks it to 1.5
-      grid cells). Differences: Kluger's line is a half-line (λ > 0 unbounded: faces behind the camera
-      count) and accepts intersections up to 1 cm outside a face rectangle; ours is the segment to the
-      camera, exactly.
+      crosses primitive k's boundary Φ_k = 0 at most twice (Φ_k is convex along it; the roots are found
+      by golden-section search and bisection inside the segment's clip to the sharp polytope,
+      `_primitive_crossings`); a crossing x counts where it lies on the CSG surface (|sdf(x)| ≤ 1e-4:
+      buried or carved-away faces do not occlude). Its face is (i, k, none) on positive k, (i, j, k) on
+      negative k carving positive j, with i the most active face at x; the distance from y to it is the
+      exact distance to the mesh triangles carrying that label, capped by |y − x| (x is on the face).
+      Crossings with |y − x| ≤ d_near(y) cannot change d_OA and are skipped. For disjoint sharp cuboids
+      this is Kluger et al.'s formula (tests/kluger_reference.py checks it to 1.5 grid cells).
+      Differences: Kluger's line is a half-line (λ > 0 unbounded: faces behind the camera count) and
+      accepts intersections up to 1 cm outside a face rectangle; ours is the segment to the camera,
+      exactly; for overlapping cuboids Kluger counts every cuboid's whole faces, we the union's surface.
+      Occluders thinner than the renderer's min_step (slivers) count here, though the rendering may miss
+      them.
     - d_occ (``mode="ray"``, the kit's earlier definition): the occluder is read from the rendering.
       y lies on the camera ray of its own pixel; the first surface along that ray is the rendered hit at
       ray length t̂ = d̂·|r|, r = ((u − cx)/fx, (v − cy)/fy, 1). If t̂ < |y| the hit occludes y and
