@@ -185,7 +185,6 @@ def make_starts(frame: RGBDFrame, samples: Samples, configs: Sequence[Config] = 
     `csglab.fit.random_start` on ``samples`` (seeded by ``seed``). A checkpoint for another
     configuration or format, or a frame its encoder cannot take, raises ValueError."""
     from csglab.fit import random_start
-    from csglab.net import load_model, predict_start
 
     zoo = check_zoo(configs)
     root = _check_zoo_dir(zoo_dir)
@@ -194,6 +193,8 @@ def make_starts(frame: RGBDFrame, samples: Samples, configs: Sequence[Config] = 
         t = time.perf_counter()
         path = None if root is None else checkpoint_path(root, c)
         if path is not None and path.is_file():
+            from csglab.net import load_model, predict_start  # torchvision: only when a network is there
+
             model, cfg = load_model(path, c.k_total, c.k_neg, c.faces, device="cpu")
             size = cfg.get("size")  # the training size, which the network sees the frame at
             prims = predict_start(model, frame, None if size is None else (int(size[0]), int(size[1])))
