@@ -35,11 +35,11 @@ import torch
 from torch import Tensor
 
 from csglab import _cscan
-from csglab.primitives import SIGMA, Primitives, check_points, face_bias
+from csglab.primitives import SIGMA, Primitives, check_points, face_bias, indicator, lse
+from csglab.sampling import KIND_FREE
 
 TERMS = ("sample", "surface", "hidden", "overlap", "unique", "guidance", "localisation", "manhattan")
 """Names of the loss terms, in the order `loss_terms` returns them (then ``"total"``)."""
-KIND_FREE = 2  # csglab.sampling.KIND_FREE (kinds 0 and 1 are surface samples)
 NEG_GUIDES = ("free", "occupied", "false_positive")
 """The negatives' guide samples (`LossWeights.neg_guide`): free ones (y = 0), occupied ones (y = 1, the
 positives' own), or the free samples the positives cover (y = 0, O+ > ½), recomputed every step."""
@@ -123,26 +123,9 @@ class _Precomputed(torch.autograd.Function):
         return None, None, None, None, grad * g_normals, grad * g_bias, grad * g_delta
 
 
-EXP_FLOOR = -80.0
-"""exp's arguments are clamped at −80 (e^−80 ≈ 2e−35, still a normal float): an underflow to a
-denormal costs ~100× on x86 CPUs, and what the clamp changes is far below float rounding."""
-
-
-def _lse(h: Tensor, delta: Tensor) -> Tensor:
-    """Φ = LSE(δ·h)/δ over the last axis = m + log Σ_i exp(δ(h_i − m))/δ, m = max_i h_i."""
-    m = h.amax(-1, keepdim=True)
-    u = (delta[..., None] * (h - m)).clamp(min=EXP_FLOOR)
-    return m[..., 0] + torch.log(torch.exp(u).sum(-1)) / delta
-
-
-def _indicator(phi: Tensor, sigma: float) -> Tensor:
-    """C = sigmoid(−σΦ), its argument clamped to ±80 (see EXP_FLOOR)."""
-    return torch.sigmoid((-sigma * phi).clamp(EXP_FLOOR, -EXP_FLOOR))
-
-
 def _phi(normals: Tensor, bias: Tensor, delta: Tensor, x: Tensor) -> Tensor:
     """Φ for matched rows: normals (…, f, 3), bias (…, f), delta (…), x (…, 3)."""
-    return _lse((normals @ x[..., :, None])[..., 0] + bias, delta)
+    return lse((normals @ x[..., :, None])[..., 0] + bias, delta)
 
 
 def _scan_torch(points: Tensor, labels: Tensor, free: Tensor, normals: Tensor, bias: Tensor, delta: Tensor,
@@ -166,8 +149,8 @@ def _scan_torch(points: Tensor, labels: Tensor, free: Tensor, normals: Tensor, b
         for s in range(0, n, chunk):
             x = points[s:s + chunk]
             h = (x @ flat_n.T).reshape(len(x), k, -1) + bias
-            phi = _lse(h, delta)  # (n_c, K)
-            c = _indicator(phi, sigma)
+            phi = lse(h, delta)  # (n_c, K)
+            c = indicator(phi, sigma)
             if k_pos:
                 arg_pos[s:s + chunk] = phi[:, :k_pos].argmin(1)
                 sum_pos[s:s + chunk] = c[:, :k_pos].sum(1)
@@ -260,7 +243,7 @@ def _set_terms(normals: Tensor, offsets: Tensor, center: Tensor, delta: Tensor, 
         del parts["overlap"]
     else:
         def winner_c(arg: Tensor) -> Tensor:
-            return _indicator(_phi(normals[arg], bias[arg], delta[arg], x), w.sigma)
+            return indicator(_phi(normals[arg], bias[arg], delta[arg], x), w.sigma)
 
         occ = winner_c(sc.arg_pos)
         hidden = occ.sum() * 0
@@ -278,14 +261,14 @@ def _set_terms(normals: Tensor, offsets: Tensor, center: Tensor, delta: Tensor, 
         if sc.fused is None:  # torch scan: recompute the points where Σ C > τ with autograd
             xa = x[(sums > w.tau).nonzero()[:, 0]]
             h = torch.einsum("nd,kfd->nkf", xa, normals[sl]) + bias[sl]
-            c = _indicator(_lse(h, delta[sl]), w.sigma)
+            c = indicator(lse(h, delta[sl]), w.sigma)
             parts["overlap"].append(torch.relu(c.sum(1) - w.tau).square().sum() / n)
         parts["unique"].append(offsets[sl].square().mean())
         top = sc.top[sl]
         ok = top >= 0
         xt = x[top.clamp(min=0)]  # (Ks, G, 3)
         phi = _phi(normals[sl, None], bias[sl, None], delta[sl, None], xt)
-        miss = 1 - _indicator(phi, w.sigma) if w.guidance_form == "cvxnet" else torch.relu(phi)
+        miss = 1 - indicator(phi, w.sigma) if w.guidance_form == "cvxnet" else torch.relu(phi)
         g = (miss.square() * ok).sum(1) / ok.sum(1).clamp(min=1)
         parts["guidance"].append(g.mean())
         near = sc.nearest[sl]

@@ -487,5 +487,6 @@ def smooth_max(h: Tensor, sharpness: Tensor) -> Tensor:
 
 
 def indicator(phi: Tensor, sigma: float = SIGMA) -> Tensor:
-    """C = sigmoid(−σ·Φ): ≈ 1 inside, ≈ 0 outside, 0.5 on the surface Φ = 0."""
-    return torch.sigmoid(-sigma * phi)
+    """C = sigmoid(−σ·Φ): ≈ 1 inside, ≈ 0 outside, 0.5 on the surface Φ = 0 (its argument clamped to
+    ±80 like `lse`'s, which keeps exp out of the slow denormals and changes C by < 2e−35)."""
+    return torch.sigmoid((-sigma * phi).clamp(EXP_FLOOR, -EXP_FLOOR))

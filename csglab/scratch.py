@@ -14,8 +14,9 @@ import torch
 from torch import Tensor
 
 from csglab.fit import lr_at
-from csglab.losses import KIND_FREE, TERMS, LossWeights
-from csglab.primitives import Primitives, halfspaces, smooth_max
+from csglab.losses import TERMS, LossWeights
+from csglab.primitives import Primitives, halfspaces, indicator, smooth_max
+from csglab.sampling import KIND_FREE
 
 
 def reference_terms(prims: Primitives, points: Tensor, labels: Tensor, kind: Tensor,
@@ -23,7 +24,7 @@ def reference_terms(prims: Primitives, points: Tensor, labels: Tensor, kind: Ten
     """The loss terms of one (unbatched) primitive set, densely."""
     w = weights or LossWeights()
     phi = smooth_max(halfspaces(prims, points), prims.sharpness)  # (N, K)
-    c = torch.sigmoid(-w.sigma * phi)
+    c = indicator(phi, w.sigma)
     kp = prims.k_pos
     occ_pos = c[:, :kp].amax(1)  # O+
     occ = occ_pos
@@ -48,7 +49,7 @@ def reference_terms(prims: Primitives, points: Tensor, labels: Tensor, kind: Ten
         if guide.any():
             g = min(w.guidance_k, int(guide.sum()))
             top = -(-phi[guide][:, sl]).topk(g, dim=0).values  # (G, Ks): the G smallest Φ_k
-            miss = 1 - torch.sigmoid(-w.sigma * top) if w.guidance_form == "cvxnet" else torch.relu(top)
+            miss = 1 - indicator(top, w.sigma) if w.guidance_form == "cvxnet" else torch.relu(top)
             terms["guidance"] = terms["guidance"] + miss.square().mean(0).mean()
             d2 = torch.cdist(prims.center[sl], points[guide]).square()
             terms["localisation"] = terms["localisation"] + d2.min(1).values.mean()

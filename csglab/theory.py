@@ -66,20 +66,26 @@ def solid_iou(prims: Primitives, target: Primitives, resolution: int = 64) -> fl
     return float((a & b).sum()) / max(1, int((a | b).sum()))
 
 
-def concave_points(target: Primitives, n: int = 2000, seed: int = 0) -> tuple[Tensor, Tensor]:
-    """Points on the carved (concave) surface of S = C − C′ — the part of ∂C′ inside C — and the
-    outward normals of S there (pointing into C′): (n, 3), (n, 3). Found by projecting random points
-    of C onto Φ_C′ = 0 with Newton steps."""
+def concave_points(target: Primitives, n: int = 2000, seed: int = 0, blend: float | None = 0.7
+                   ) -> tuple[Tensor, Tensor]:
+    """Points on the *rounded* concave surface of S = C − C′ — the part of ∂C′ inside C where no face
+    of C′ takes more than ``blend`` of the log-sum-exp weight softmax_i(δ′h_i) (its concave rounded
+    edges and vertex; None: all of ∂C′ inside C, flat parts included) — and the outward normals of S
+    there (pointing into C′): (≤ n, 3), (≤ n, 3). Found by projecting random points around the
+    carved octant onto Φ_C′ = 0 with Newton steps."""
     neg = target.negatives
     gen = torch.Generator().manual_seed(seed)
-    x = torch.rand(8 * n, 3, generator=gen) * 0.55 - 0.05  # around the carved octant
+    x = torch.rand(80 * n, 3, generator=gen) * 0.55 - 0.05  # around the carved octant
     for _ in range(8):
         x = x.detach().requires_grad_(True)
         phi = neg.phi(x)[:, 0]
         (g,) = torch.autograd.grad(phi.sum(), x)
         x = x - (phi / g.square().sum(-1).clamp(min=1e-12))[:, None] * g
     x = x.detach()
-    keep = (target.positives.phi(x)[:, 0] < -0.01) & (neg.phi(x)[:, 0].abs() < 1e-4)
+    keep = (target.positives.phi(x)[:, 0] < -0.05) & (neg.phi(x)[:, 0].abs() < 1e-4)  # C+ > 0.97
+    if blend is not None:
+        weights = torch.softmax(neg.sharpness[:, None] * neg.halfspaces(x)[:, 0], -1)
+        keep &= weights.amax(-1) < blend
     x = x[keep][:n]
     x.requires_grad_(True)
     (g,) = torch.autograd.grad(neg.phi(x)[:, 0].sum(), x)
@@ -87,10 +93,12 @@ def concave_points(target: Primitives, n: int = 2000, seed: int = 0) -> tuple[Te
 
 
 def concave_error(prims: Primitives, target: Primitives, n: int = 2000, reach: float = 0.15,
-                  samples: int = 121) -> float:
-    """Mean distance, along the target's normal, from points of the concave (carved) surface of S to
-    the fitted surface {O = 0.5} (capped at ``reach`` where the fit has no surface that near)."""
-    p, nrm = concave_points(target, n)
+                  samples: int = 601, blend: float | None = 0.7) -> float:
+    """Mean distance, along the target's normal, from points of the rounded concave surface of S
+    (`concave_points`) to the fitted surface {O = 0.5} (capped at ``reach`` where the fit has no
+    surface that near). The theorem's region: flat parts of the carved octant a union of boxes
+    follows exactly, its rounded concave edges and vertex it cannot."""
+    p, nrm = concave_points(target, n, blend=blend)
     t = torch.linspace(-reach, reach, samples)
     line = p[:, None, :] + t[None, :, None] * nrm[:, None, :]  # (n, T, 3): t > 0 leaves the solid
     with torch.no_grad():
