@@ -64,6 +64,46 @@ def _show(ax, img, title: str) -> None:
     ax.set_axis_off()
 
 
+def image_grid(images: list[np.ndarray], titles: list[str] | None = None, ncols: int | None = None,
+               panel: tuple[float, float] = (4.0, 3.2), title: str | None = None) -> Figure:
+    """Images in a grid, row-major, ``ncols`` per row (default: one row), each with its title and no
+    axes; ``panel`` is one panel's (width, height) in inches (matplotlib's order)."""
+    n = len(images)
+    ncols = n if ncols is None else int(ncols)
+    nrows = -(-n // ncols)
+    fig = Figure(figsize=(panel[0] * ncols, panel[1] * nrows), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(nrows, ncols, squeeze=False)).ravel()
+    for i, ax in enumerate(axes):
+        if i < n:
+            _show(ax, images[i], titles[i] if titles else "")
+        else:
+            ax.set_axis_off()
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return fig
+
+
+def frame_panels(frames: list[RGBDFrame], titles: list[str], normal_step: int = 1) -> Figure:
+    """One row per frame: RGB | depth in metres (white = invalid) | instance labels (or the valid mask) |
+    normals as (n + 1)/2 (the frame's stored ground truth, else `csglab.sampling.gt_normals` over
+    ``normal_step`` pixels)."""
+    fig = Figure(figsize=(15, 2.9 * len(frames)), layout="constrained")
+    axes = fig.subplots(len(frames), 4, squeeze=False)
+    for row, f, t in zip(axes, frames, titles, strict=True):
+        normals = f.normals if f.normals is not None else gt_normals(f, step=normal_step)
+        third = (("instances", np.ma.masked_equal(f.labels, 0)) if f.labels is not None
+                 else ("valid mask", f.valid))
+        images = [("RGB", f.rgb), ("depth (m), white = invalid", np.where(f.valid, f.depth, np.nan)), third,
+                  ("normals (n+1)/2", (normals + 1) / 2)]
+        for ax, (name, img) in zip(row, images, strict=True):
+            im = ax.imshow(img, cmap="tab20" if name == "instances" else "viridis", interpolation="nearest")
+            ax.set_title(f"{t}: {name}", fontsize=9)
+            ax.set_axis_off()
+            if name.startswith("depth"):
+                fig.colorbar(im, ax=ax, fraction=0.035)
+    return fig
+
+
 def render_panels(frame: RGBDFrame, rendering: Rendering, title: str | None = None) -> Figure:
     """RGB | GT depth | fitted depth | normals | face labels, in one row (what ``render.png`` shows)."""
     lo, hi = _depth_range(frame)
