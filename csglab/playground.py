@@ -280,7 +280,7 @@ class Playground:
             f = self._loaders[name]()
             h, w = self.size if f.height * 4 == f.width * 3 else working_size(f.height, f.width,
                                                                               self.size[0] * self.size[1])
-            self._frames[name] = f if (f.height, f.width) == (h, w) else f.resized(w, h)
+            self._frames[name] = f if (f.height, f.width) == (h, w) else f.resized(h, w)
         return self._frames[name]
 
     def add_frame(self, frame: RGBDFrame, name: str) -> str:
@@ -365,13 +365,15 @@ class Playground:
         return m
 
     def view3d_png(self, view: FitResultView, resolution: int = 64) -> bytes:
-        """A static off-screen pyvista image of the fit's primitives, seen from behind and above the
-        RGB-D camera (cached on the view)."""
+        """A static off-screen pyvista image of the fit's primitives inside the box of the frame's samples,
+        seen from behind and above the RGB-D camera (cached on the view)."""
         if view.view3d is None:
             from csglab import view3d
             from csglab.mesh import extract
 
-            m = extract(view.primitives, resolution=resolution)
+            pts = self.samples(view.setting.frame, view.setting.seed).points.numpy()
+            box = np.stack((pts.min(0), pts.max(0)))
+            m = extract(view.primitives, resolution=resolution, box=box)
             m.vertices = view.normalisation.to_metric(np.asarray(m.vertices))
             m.apply_transform(CAMERA_TO_Z_UP)
             img = view3d.mesh_image(m, size=(340, 420), view=(0.35, -1.0, 0.6))
@@ -427,18 +429,18 @@ def playground_app(playground: Playground | None = None, export_dir: str | Path 
                                  style={"description_width": "70px"}, layout=W.Layout(width="180px")),
         "start": W.Dropdown(options=starts(pg.zoo_dir), value=START_RANDOM, description="start",
                             style={"description_width": "70px"}, layout=W.Layout(width="220px")),
-        "fit": W.Button(description="Fit", button_style="primary", icon="play"),
+        "fit": W.Button(description="Fit", button_style="primary"),
         "progress": W.IntProgress(0, min=0, max=1, description="", layout=W.Layout(width="260px")),
         "status": W.HTML(""),
         "result": W.Image(format="png", layout=W.Layout(width="100%", max_width="1200px")),
         "metrics": W.HTML(""),
         "view3d": W.Image(format="png", layout=W.Layout(width="420px")),
-        "export": W.Button(description="Export GLB", icon="download", disabled=True),
+        "export": W.Button(description="Export GLB", disabled=True),
         "export_msg": W.HTML(""),
         "rgb_up": W.FileUpload(accept="image/*", description="RGB"),
         "depth_up": W.FileUpload(accept=".png", description="depth PNG"),
         "camera_up": W.FileUpload(accept=".json,application/json", description="camera JSON"),
-        "add": W.Button(description="Add my frame", icon="plus"),
+        "add": W.Button(description="Add my frame"),
         "upload_msg": W.HTML(""),
     }
     for key in ("result", "fit", "status", "metrics", "k_neg", "progress"):
@@ -482,7 +484,7 @@ def playground_app(playground: Playground | None = None, export_dir: str | Path 
             show(view)
             message(f"cached: {s.label}", "ok")
         else:
-            message(f"not fitted yet: {s.label} — press Fit")
+            message(f"new setting: {s.label} — press Fit")
 
     def on_fit(_button=None) -> None:
         s = checked()
