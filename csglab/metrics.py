@@ -214,8 +214,9 @@ def _lse(h: np.ndarray, delta: np.ndarray) -> np.ndarray:
     return hm + np.log(np.exp(delta[:, None] * (h - hm[:, None])).sum(-1)) / delta
 
 
-def _primitive_crossings(p: Primitives, pn: np.ndarray, origin: np.ndarray, chunk: int = 8192,
-                         iters: int = 40) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _primitive_crossings(p: Primitives, pn: np.ndarray, origin: np.ndarray, reach: np.ndarray | None = None,
+                         chunk: int = 8192, iters: int = 25
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Where the segments from the points pn (N, 3) to the camera ``origin`` cross the boundary Φ_k = 0
     of a smoothed primitive k, positives and negatives alike: (point index (M,), crossing points (M, 3),
     primitive index (M,), its most active face there (M,)).
@@ -224,7 +225,8 @@ def _primitive_crossings(p: Primitives, pn: np.ndarray, origin: np.ndarray, chun
     at most two roots. The smoothed primitive lies inside its sharp polytope, so only λ ∈ [a, b], the
     segment clipped to the polytope (Cyrus–Beck: h_i(y) + λ n_i·(o − y) ≤ 0 for every face), can hold
     them; golden-section search finds g's minimum on [a, b] and bisection the roots on either side of it,
-    each to (b − a)·0.62^iters. Bounding spheres skip far pairs first."""
+    to (b − a)·0.62^iters and 2^−(iters − 5). Bounding spheres skip far pairs first. With ``reach`` (N,), only
+    crossings farther than reach from y are sought (a ≥ reach/|o − y|)."""
     normals, bias = p.normals.numpy(), face_bias(p.normals, p.offsets, p.center).numpy()  # (K, f, 3), (K, f)
     delta_k = p.sharpness.numpy()
     try:
@@ -244,6 +246,8 @@ def _primitive_crossings(p: Primitives, pn: np.ndarray, origin: np.ndarray, chun
         with np.errstate(divide="ignore", invalid="ignore"):
             lam_f = -hy / hv
         lo = np.maximum(0.0, np.where(hv < 0, lam_f, -np.inf).max(-1))
+        if reach is not None:
+            lo = np.maximum(lo, reach[s:s + chunk][n_i] / np.linalg.norm(v[n_i], axis=-1))
         hi = np.minimum(1.0, np.where(hv > 0, lam_f, np.inf).min(-1))
         ok = (lo < hi) & ~((hv == 0) & (hy > 0)).any(-1)
         # widened by 1e-7 (clipped to the segment) so that g > 0 at an end that is off the polytope
@@ -254,19 +258,26 @@ def _primitive_crossings(p: Primitives, pn: np.ndarray, origin: np.ndarray, chun
         def g(lam, hy=hy, hv=hv, delta=delta):
             return _lse(hy + lam[:, None] * hv, delta)
 
-        ga, gb = lo.copy(), hi.copy()  # golden-section search for the minimum of the convex g
+        # golden-section search for the minimum of the convex g: one new evaluation per step
         r = (math.sqrt(5) - 1) / 2
+        ga, gb = lo, hi
+        x1, x2 = gb - r * (gb - ga), ga + r * (gb - ga)
+        f1, f2 = g(x1), g(x2)
         for _ in range(iters):
-            x1, x2 = gb - r * (gb - ga), ga + r * (gb - ga)
-            left = g(x1) < g(x2)
-            gb, ga = np.where(left, x2, gb), np.where(left, ga, x1)
+            left = f1 < f2  # the minimum is in [ga, x2]; else in [x1, gb]
+            ga, gb = np.where(left, ga, x1), np.where(left, x2, gb)
+            keep_x, keep_f = np.where(left, x1, x2), np.where(left, f1, f2)
+            xn = np.where(left, gb - r * (gb - ga), ga + r * (gb - ga))
+            fn = g(xn)
+            x1, f1 = np.where(left, xn, keep_x), np.where(left, fn, keep_f)
+            x2, f2 = np.where(left, keep_x, xn), np.where(left, keep_f, fn)
         lam_min = (ga + gb) / 2
         inside = g(lam_min) < 0
         for end in (lo, hi):  # a root between the minimum and each end where g changes sign
             sel = inside & (g(end) > 0)
             a_, b_ = lam_min[sel], end[sel]  # g(a_) < 0 < g(b_)
             hy_s, hv_s, d_s = hy[sel], hv[sel], delta[sel]
-            for _ in range(iters):
+            for _ in range(iters - 5):
                 mid = (a_ + b_) / 2
                 neg = _lse(hy_s + mid[:, None] * hv_s, d_s) < 0
                 a_, b_ = np.where(neg, mid, a_), np.where(neg, b_, mid)
@@ -293,11 +304,9 @@ def _kluger_occluded(prims: Primitives, pn: np.ndarray, origin: np.ndarray, vert
     docstring). A crossing x with |y − x| ≤ d_near(y) cannot raise max(d_near, d_occ) (the distance to
     x's face is at most |y − x|) and is skipped; so d_occ is exact only where it exceeds d_near."""
     p = prims.detach().to("cpu", torch.float64)
-    idx, cross, owner, face = _primitive_crossings(p, pn, origin)
+    idx, cross, owner, face = _primitive_crossings(p, pn, origin, reach=d_near)
     d_occ = np.zeros(len(pn))
     reach = np.linalg.norm(pn[idx] - cross, axis=-1)  # |y − x|
-    keep = reach > d_near[idx]
-    idx, cross, owner, face, reach = idx[keep], cross[keep], owner[keep], face[keep], reach[keep]
     if not len(idx):
         return d_occ
     ev = CSGEvaluator(prims.detach().to("cpu", torch.float32))
