@@ -1,0 +1,450 @@
+"""Face counts, primitive interactions and the K− ≈ K_total/3 ratio (paper Sec. Method, negative
+primitives; supp. Sec. "Face counts" and "Optimal Ratio of Negative Primitives"; supp. Tables nyu_full,
+laion_6_full, laion_12_full).
+
+**Face labels.** A rendered pixel is labelled by the triple (face i, positive j, negative k or none)
+(`csglab.csg.face_triples`). With K+ = K_total − K− positives of f faces there are at most
+
+    L_max = f·K+·(1 + K−)                                               (`csglab.csg.max_face_labels`)
+
+labels: f·K+ faces of positives, plus f faces of each of the K− negatives carving each positive. The
+paper's examples: K+/K− = 12/0 gives 12f, 6/6 gives 6f·7 = 42f from the same budget of 12.
+
+**The interaction model** (supp. "Optimal Ratio"). Count positive–positive (PP) and positive–negative
+(PN) pairs that could interact, PP(K−) = C(K+, 2) = K+(K+ − 1)/2 and PN(K−) = K+·K−, and ask them to
+balance. Step by step, with K+ = K_total − K−:
+
+    (K_total − K−)(K_total − K− − 1)/2 = (K_total − K−)·K−
+    ⇔ (K_total − K− − 1)/2 = K−                       (divide by K+ > 0)
+    ⇔ K− = (K_total − 1)/3 ≈ K_total/3                (`balanced_k_neg`), K+ ≈ 2K_total/3,
+
+where both counts are ≈ 2K_total²/9. PP falls and PN rises with K− (for K− < K_total/2), so the
+balance point is also the K− that maximises the scarcer of the two, min(PP, PN). (Their *sum*,
+K+(K_total + K− − 1)/2, would instead be largest with no negatives at all: the argument is one of
+balance, not of total interactions.)
+
+**What this module measures.** `sweep` fits every configuration to every frame — random start +
+`csglab.fit.polish` with its default losses, through `csglab.ensemble.ensemble` (R→S polishes every
+model; the same samples, start seed and polish seed for every configuration) — and `face_table` reads
+any `csglab.ensemble.EnsembleResult` into one row per (frame, configuration): the distinct labels in
+the render, the bound, the PP and PN pairs that *actually* interact (`interactions`: the two sharp
+polytopes overlap with positive volume, the linear-programme test of `csglab.metrics.neg_per_pos`),
+the model's counts, AbsRel, normals and SegAcc. `summary`, `optimum` and `compare_faces` aggregate
+it; `labels_figure`, `interactions_figure`, `ratio_figure` draw it; `model_figure` / `model_app` (the
+theory's slider plot) and `fit_figure` / `fit_app` (one fit's labels, count against bound and depth
+error, sliders for K_total, K− and faces over fits computed once) are pure figure functions and the
+ipywidgets apps around them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+
+from csglab.csg import max_face_labels
+from csglab.data import RGBDFrame
+from csglab.ensemble import Config, EnsembleResult, check_zoo, ensemble
+from csglab.metrics import _overlap_radius
+from csglab.primitives import Primitives, face_bias
+from csglab.render import bounding_spheres
+
+if TYPE_CHECKING:
+    import pandas as pd
+    from matplotlib.figure import Figure
+
+__all__ = ["PAPER_RATIO", "PAPER_EXAMPLES", "PAPER_TABLES", "interaction_model", "balanced_k_neg",
+           "sweep_configs", "overlap_matrix", "interactions", "face_table", "FaceStudy", "sweep", "summary",
+           "optimum", "compare_faces", "model_figure", "model_app", "labels_figure", "interactions_figure",
+           "ratio_figure", "fit_figure", "fit_app"]
+
+PAPER_RATIO = 1 / 3
+"""The paper's K−/K_total optimum (supp. "Optimal Ratio of Negative Primitives")."""
+PAPER_EXAMPLES = {(12, 0): 12, (6, 6): 42}
+"""(K+, K−) → the bound in units of f (paper supp. Sec. "Face counts": 12f and 42f)."""
+PAPER_TABLES: dict[str, dict[tuple[int, int], float]] = {
+    "nyu_full (AbsRel, 6 faces)": {
+        (12, 0): 0.0622, (12, 4): 0.0597, (12, 8): 0.064, (24, 0): 0.052, (24, 4): 0.0504, (24, 8): 0.0486,
+        (24, 12): 0.0514, (24, 16): 0.0506, (24, 20): 0.0508, (36, 0): 0.0484, (36, 4): 0.0467,
+        (36, 8): 0.0469, (36, 12): 0.0452, (36, 16): 0.0462, (36, 20): 0.0463, (36, 24): 0.0464,
+        (36, 28): 0.0466, (36, 32): 0.047},
+    "nyu_full (SegAcc, 6 faces)": {
+        (12, 0): 0.651, (12, 4): 0.68, (12, 8): 0.666, (24, 0): 0.7, (24, 4): 0.726, (24, 8): 0.742,
+        (24, 12): 0.724, (24, 16): 0.724, (24, 20): 0.709, (36, 0): 0.723, (36, 4): 0.752, (36, 8): 0.757,
+        (36, 12): 0.765, (36, 16): 0.756, (36, 20): 0.756, (36, 24): 0.748, (36, 28): 0.745, (36, 32): 0.735},
+    "laion_6_full (AbsRel, 6 faces)": {
+        (12, 0): 0.0297, (12, 4): 0.0295, (12, 8): 0.029, (24, 0): 0.0244, (24, 4): 0.0238, (24, 8): 0.0235,
+        (24, 12): 0.0242, (24, 16): 0.0235, (24, 20): 0.0242, (36, 0): 0.0225, (36, 4): 0.0223,
+        (36, 8): 0.0217, (36, 12): 0.0218, (36, 16): 0.0217, (36, 20): 0.0221, (36, 24): 0.0215,
+        (36, 28): 0.0236, (36, 32): 0.0243},
+    "laion_12_full (AbsRel, 12 faces)": {
+        (12, 0): 0.0265, (12, 4): 0.0253, (12, 8): 0.0252, (24, 0): 0.0223, (24, 4): 0.0215, (24, 8): 0.0216,
+        (24, 12): 0.0208, (24, 16): 0.021, (24, 20): 0.0222, (36, 0): 0.0203, (36, 4): 0.0199,
+        (36, 8): 0.0196, (36, 12): 0.0193, (36, 16): 0.0198, (36, 20): 0.0199, (36, 24): 0.0197,
+        (36, 28): 0.0198, (36, 32): 0.0201},
+}
+"""The paper's single-model rows, (K_total, K−) → value (supp. Tables nyu_full, laion_6_full,
+laion_12_full). Their pos+neg R→S ensembles: NYUv2 0.0417; LAION 6 faces 0.0193, 12 faces 0.0178."""
+
+
+def _check_counts(k_total: int, k_neg: int) -> None:
+    if not (isinstance(k_total, (int, np.integer)) and isinstance(k_neg, (int, np.integer))):
+        raise ValueError(f"K_total and K− must be integers, got {k_total!r}, {k_neg!r}")
+    if k_total < 1 or not 0 <= k_neg < k_total:
+        raise ValueError(f"need K_total ≥ 1 and 0 ≤ K− < K_total, got K_total={k_total}, K−={k_neg}")
+
+
+def interaction_model(k_total: int, k_neg: int) -> tuple[int, int]:
+    """The paper's counts (PP, PN) = (C(K+, 2), K+·K−) with K+ = K_total − K−."""
+    _check_counts(k_total, k_neg)
+    k_pos = k_total - k_neg
+    return math.comb(k_pos, 2), k_pos * k_neg
+
+
+def balanced_k_neg(k_total: int) -> float:
+    """The K− where C(K+, 2) = K+·K−: (K_total − 1)/3 (≈ K_total/3 for large K_total; module docstring)."""
+    _check_counts(k_total, 0)
+    return (k_total - 1) / 3
+
+
+def sweep_configs(k_totals: Sequence[int] = (12, 24, 36), faces: int = 6, step: int = 4) -> tuple[Config, ...]:
+    """K− = 0, step, …, < K_total for each K_total (the paper's zoo for step 4 and 6 faces)."""
+    if step < 1:
+        raise ValueError(f"step must be ≥ 1, got {step}")
+    return check_zoo([Config(k, n, faces) for k in k_totals for n in range(0, k, step)])
+
+
+# ------------------------------------------------------------------------------- interactions
+
+
+def overlap_matrix(prims: Primitives, min_radius: float = 1e-6) -> np.ndarray:
+    """(K, K) symmetric bool: primitives a and b overlap as sharp polytopes — the largest ball inside
+    both, max t s.t. n_i·x + b_i + t ≤ 0 for every face of both, has radius t > ``min_radius`` (the LP of
+    `csglab.metrics.neg_per_pos`). Far pairs are ruled out by bounding spheres first; the diagonal is
+    False."""
+    if not isinstance(prims, Primitives) or prims.batch_shape:
+        raise ValueError("overlap_matrix takes one unbatched Primitives set")
+    p = prims.detach().to("cpu", torch.float64)
+    normals, bias = p.normals.numpy(), face_bias(p.normals, p.offsets, p.center).numpy()
+    try:
+        centres, radii = (t.numpy().astype(np.float64) for t in bounding_spheres(p._replace(k_neg=0)))
+    except ValueError:  # an unbounded polytope: test every pair
+        centres, radii = p.center.numpy(), np.full(p.k_total, np.inf)
+    out = np.zeros((p.k_total, p.k_total), dtype=bool)
+    for a in range(p.k_total):
+        for b in range(a + 1, p.k_total):
+            if np.linalg.norm(centres[a] - centres[b]) > radii[a] + radii[b]:
+                continue
+            rows = np.concatenate((normals[a], normals[b])), np.concatenate((bias[a], bias[b]))
+            out[a, b] = out[b, a] = _overlap_radius(*rows) > min_radius
+    return out
+
+
+def interactions(prims: Primitives, min_radius: float = 1e-6) -> tuple[int, int]:
+    """Measured (PP, PN): positive–positive pairs and positive–negative pairs whose sharp polytopes
+    overlap (`overlap_matrix`). PN / K+ is `csglab.metrics.neg_per_pos`."""
+    m, kp = overlap_matrix(prims, min_radius), prims.k_pos
+    return int(np.triu(m[:kp, :kp], 1).sum()), int(m[:kp, kp:].sum())
+
+
+# ------------------------------------------------------------------------------- the study
+
+
+_METRICS = ("absrel", "normal_mean", "normal_median", "seg_acc", "miss_fraction")
+
+
+def face_table(result: EnsembleResult) -> pd.DataFrame:
+    """One row per polished (frame, configuration) of an ensemble result: frame, config, k_total,
+    k_neg, k_pos, faces, ratio = K−/K_total, n_face_labels (distinct triples in the render),
+    face_label_bound (f·K+·(1 + K−)), pp / pn (measured, `interactions`), pp_model / pn_model
+    (`interaction_model`), absrel, normal_mean, normal_median, seg_acc (NaN without GT labels),
+    miss_fraction, seconds (start + polish share + render + score) and row (the result's table row)."""
+    import pandas as pd
+
+    rows = []
+    for i, r in result.table[result.table.polished].iterrows():
+        prims = result.primitives[int(i)]
+        k, n, f = int(r.k_total), int(r.k_neg), int(r.faces)
+        pp, pn = interactions(prims)
+        pp_m, pn_m = interaction_model(k, n)
+        rows.append({"frame": r.frame, "config": r.config, "k_total": k, "k_neg": n, "k_pos": k - n,
+                     "faces": f, "ratio": n / k, "n_face_labels": int(r.n_face_labels),
+                     "face_label_bound": max_face_labels(f, k - n, n), "pp": pp, "pn": pn,
+                     "pp_model": pp_m, "pn_model": pn_m, **{m: float(r[m]) for m in _METRICS},
+                     "seconds": float(r.seconds_start + r.seconds_polish + r.seconds_render + r.seconds_score),
+                     "row": int(i)})
+    return pd.DataFrame(rows)
+
+
+@dataclass
+class FaceStudy:
+    """What `sweep` returns: ``table`` (`face_table`), the ensemble ``result`` behind it (primitives and
+    renderings by its table row) and the ``frames`` (fitted at their own size)."""
+
+    table: pd.DataFrame
+    result: EnsembleResult
+    frames: list[RGBDFrame]
+
+    def row(self, k_total: int, k_neg: int, faces: int = 6, frame_index: int = 0) -> pd.Series | None:
+        """The ``table`` row of one fit, or None when the study lacks it."""
+        t = self.table
+        hit = t[(t.frame == self.result.frames[frame_index]) & (t.k_total == k_total) & (t.k_neg == k_neg)
+                & (t.faces == faces)]
+        return None if hit.empty else hit.iloc[0]
+
+
+def sweep(frames: RGBDFrame | Sequence[RGBDFrame], configs: Sequence[Config] | None = None, steps: int = 200,
+          seed: int = 0, n_free: int = 200_000, progress: bool = False) -> FaceStudy:
+    """Fit every configuration (default `sweep_configs`) to every frame and tabulate it (`face_table`).
+
+    Fits: `csglab.ensemble.ensemble` with strategy R→S: samples `csglab.sampling.make_samples`
+    (``n_free``, ``seed``), random starts `csglab.fit.random_start` (``seed``), ``steps`` steps of
+    `csglab.fit.polish` with its default `csglab.losses.LossWeights`, rendered and scored at each
+    frame's size. The same samples and seeds for every configuration; deterministic per ``seed``."""
+    configs = sweep_configs() if configs is None else configs
+    fs = [frames] if isinstance(frames, RGBDFrame) else list(frames)
+    res = ensemble(fs, configs, strategy="r2s", steps=steps, seed=seed, n_free=n_free, progress=progress)
+    return FaceStudy(face_table(res), res, fs)
+
+
+def _need(table: pd.DataFrame, cols: Sequence[str]) -> None:
+    missing = [c for c in cols if c not in table]
+    if missing or table.empty:
+        raise ValueError(f"need a non-empty face_table; missing columns: {missing}" if missing
+                         else "the face table is empty")
+
+
+_GROUP = ["k_total", "faces", "k_neg"]
+
+
+def summary(table: pd.DataFrame) -> pd.DataFrame:
+    """Means over frames per (k_total, faces, k_neg): labels, bound, measured and model PP / PN, the
+    metrics, the fraction of fits within the bound (``within_bound``) and the frame count."""
+    _need(table, ("n_face_labels", "face_label_bound", "pp", "pn", "absrel"))
+    t = table.assign(within_bound=table.n_face_labels <= table.face_label_bound)
+    cols = ["ratio", "n_face_labels", "face_label_bound", "pp", "pp_model", "pn", "pn_model", *_METRICS,
+            "within_bound"]
+    out = t.groupby(_GROUP)[cols].mean()
+    out["frames"] = t.groupby(_GROUP).size()
+    return out.reset_index()
+
+
+def optimum(table: pd.DataFrame) -> pd.DataFrame:
+    """Per (k_total, faces): the K− with the lowest mean AbsRel and with the highest mean SegAcc, as
+    K− and as K−/K_total, beside `balanced_k_neg` and the paper's 1/3."""
+    s = summary(table)
+    rows = []
+    for (k, f), g in s.groupby(["k_total", "faces"]):
+        best = g.loc[g.absrel.idxmin()]
+        seg = g.dropna(subset=["seg_acc"])
+        seg_best = seg.loc[seg.seg_acc.idxmax()] if len(seg) else None
+        rows.append({"k_total": int(k), "faces": int(f), "k_neg_absrel": int(best.k_neg),
+                     "ratio_absrel": float(best.ratio), "absrel": float(best.absrel),
+                     "k_neg_seg_acc": None if seg_best is None else int(seg_best.k_neg),
+                     "ratio_seg_acc": np.nan if seg_best is None else float(seg_best.ratio),
+                     "balanced_k_neg": balanced_k_neg(int(k)), "paper_ratio": PAPER_RATIO})
+    import pandas as pd
+
+    return pd.DataFrame(rows)
+
+
+def compare_faces(table: pd.DataFrame, a: int = 6, b: int = 12) -> pd.DataFrame:
+    """``a``- against ``b``-face fits at equal (K_total, K−) on the frames both have: mean AbsRel,
+    SegAcc and labels of each and the differences b − a (paper: 12 faces better on LAION, R→S AbsRel
+    0.0178 vs 0.0193). One row per (k_total, k_neg), plus one per k_total over its K− (k_neg = −1)."""
+    _need(table, ("faces", "absrel", "seg_acc", "n_face_labels"))
+    import pandas as pd
+
+    keys = ["frame", "k_total", "k_neg"]
+    cols = ["absrel", "seg_acc", "n_face_labels"]
+    pair = table[table.faces == a][keys + cols].merge(table[table.faces == b][keys + cols], on=keys,
+                                                      suffixes=(f"_{a}", f"_{b}"))
+    if pair.empty:
+        raise ValueError(f"no (frame, K_total, K−) was fitted with both {a} and {b} faces")
+    per = pair.groupby(["k_total", "k_neg"]).mean(numeric_only=True).reset_index()
+    over = pair.groupby("k_total").mean(numeric_only=True).reset_index().assign(k_neg=-1)
+    out = pd.concat([per, over], ignore_index=True)
+    for c in cols:
+        out[f"d_{c}"] = out[f"{c}_{b}"] - out[f"{c}_{a}"]
+    out["frames"] = [int(((pair.k_total == k) & ((pair.k_neg == n) | (n < 0))).sum())
+                     for k, n in zip(out.k_total, out.k_neg, strict=True)]
+    return out.sort_values(["k_total", "k_neg"]).reset_index(drop=True)
+
+
+# ------------------------------------------------------------------------------- figures
+
+
+def model_figure(k_total: int = 24, k_neg: int = 8) -> Figure:
+    """The theory's plot: C(K+, 2) and K+·K− against K− for one K_total, the balance point
+    (K_total − 1)/3 and the chosen K− marked, titled with its counts and its label bound / f."""
+    from matplotlib.figure import Figure
+
+    _check_counts(k_total, k_neg)
+    n = np.arange(k_total)
+    pp, pn = (np.array(v) for v in zip(*(interaction_model(k_total, int(i)) for i in n), strict=True))
+    fig = Figure(figsize=(7, 3.4), layout="constrained")
+    ax = fig.subplots()
+    ax.plot(n, pp, "o-", ms=3, label=r"PP $=\binom{K^+}{2}$")
+    ax.plot(n, pn, "s-", ms=3, label=r"PN $=K^+K^-$")
+    ax.plot(n, np.minimum(pp, pn), "k:", lw=1, label="min(PP, PN)")
+    nb = balanced_k_neg(k_total)
+    ax.axvline(nb, color="gray", ls="--", lw=1, label=f"balance $(K_{{total}}-1)/3$ = {nb:.2f}")
+    ax.axvline(k_neg, color="C3", lw=1.5, label=f"chosen $K^-$ = {k_neg}")
+    ax.set_xlabel(r"$K^-$")
+    ax.set_ylabel("pairs")
+    ax.legend(fontsize=8)
+    p, q = interaction_model(k_total, k_neg)
+    ax.set_title(f"K_total = {k_total}, K− = {k_neg}: PP = {p}, PN = {q}, label bound "
+                 f"{(k_total - k_neg) * (1 + k_neg)}f", fontsize=9)
+    return fig
+
+
+def model_app():
+    """Sliders for K_total (4–48) and K− driving `model_figure`."""
+    import ipywidgets as widgets
+
+    k = widgets.IntSlider(value=24, min=4, max=48, step=1, description="K_total", continuous_update=False)
+    n = widgets.IntSlider(value=8, min=0, max=23, step=1, description="K−", continuous_update=False)
+
+    def clamp(change: dict[str, Any]) -> None:
+        n.max = change["new"] - 1
+
+    k.observe(clamp, names="value")
+    return widgets.interactive(model_figure, k_total=k, k_neg=n)
+
+
+def _by_k(ax_row, s: pd.DataFrame, faces: int) -> list[tuple[Any, pd.DataFrame, int]]:
+    ks = sorted(s[s.faces == faces].k_total.unique())
+    return [(ax, s[(s.faces == faces) & (s.k_total == k)], int(k)) for ax, k in zip(ax_row, ks, strict=False)]
+
+
+def _panels(s: pd.DataFrame, faces: int, height: float = 3.0):
+    from matplotlib.figure import Figure
+
+    ks = sorted(s[s.faces == faces].k_total.unique())
+    if not ks:
+        raise ValueError(f"the table has no {faces}-face fits")
+    fig = Figure(figsize=(3.6 * len(ks), height), layout="constrained")
+    return fig, np.atleast_1d(fig.subplots(1, len(ks), squeeze=False)[0])
+
+
+def labels_figure(table: pd.DataFrame, faces: int = 6) -> Figure:
+    """Measured distinct labels (each frame, and their mean) against the bound f·K+·(1 + K−), log scale,
+    one panel per K_total."""
+    s = summary(table)
+    fig, axes = _panels(s, faces)
+    t = table[table.faces == faces]
+    for ax, g, k in _by_k(axes, s, faces):
+        tk = t[t.k_total == k]
+        ax.plot(tk.k_neg, tk.n_face_labels, ".", color="C0", alpha=0.35, label="each frame")
+        ax.plot(g.k_neg, g.n_face_labels, "o-", color="C0", label="mean measured")
+        ax.plot(g.k_neg, g.face_label_bound, "s--", color="C3", label="bound f·K+·(1+K−)")
+        ax.set_yscale("log")
+        ax.set_xlabel("K−")
+        ax.set_title(f"K_total = {k}, {faces} faces", fontsize=9)
+    axes[0].set_ylabel("distinct face labels")
+    axes[0].legend(fontsize=7)
+    return fig
+
+
+def interactions_figure(table: pd.DataFrame, faces: int = 6) -> Figure:
+    """Measured PP and PN pairs (means over frames) against the model's C(K+, 2) and K+·K−, one panel per
+    K_total."""
+    s = summary(table)
+    fig, axes = _panels(s, faces)
+    for ax, g, k in _by_k(axes, s, faces):
+        ax.plot(g.k_neg, g.pp, "o-", color="C0", label="PP measured")
+        ax.plot(g.k_neg, g.pp_model, "o:", color="C0", alpha=0.6, label="PP model C(K+,2)")
+        ax.plot(g.k_neg, g.pn, "s-", color="C1", label="PN measured")
+        ax.plot(g.k_neg, g.pn_model, "s:", color="C1", alpha=0.6, label="PN model K+·K−")
+        ax.axvline(balanced_k_neg(k), color="gray", ls="--", lw=1)
+        ax.set_xlabel("K−")
+        ax.set_title(f"K_total = {k}, {faces} faces", fontsize=9)
+    axes[0].set_ylabel("interacting pairs")
+    axes[0].legend(fontsize=7)
+    return fig
+
+
+def ratio_figure(table: pd.DataFrame, faces: int = 6) -> Figure:
+    """Mean AbsRel (top) and SegAcc (bottom) against K−/K_total, one line per K_total, each line's
+    optimum starred, the paper's 1/3 dashed."""
+    from matplotlib.figure import Figure
+
+    s = summary(table)
+    s = s[s.faces == faces]
+    if s.empty:
+        raise ValueError(f"the table has no {faces}-face fits")
+    fig = Figure(figsize=(7, 5.2), layout="constrained")
+    axes = fig.subplots(2, 1, sharex=True)
+    for i, (k, g) in enumerate(s.groupby("k_total")):
+        for ax, col, pick in ((axes[0], "absrel", "idxmin"), (axes[1], "seg_acc", "idxmax")):
+            gg = g.dropna(subset=[col])
+            if gg.empty:
+                continue
+            ax.plot(gg.ratio, gg[col], "o-", color=f"C{i}", label=f"K_total = {k}")
+            b = gg.loc[getattr(gg[col], pick)()]
+            ax.plot(b.ratio, b[col], "*", color=f"C{i}", ms=14, mec="k")
+    for ax, name in ((axes[0], "AbsRel ↓ (mean over frames)"), (axes[1], "SegAcc ↑")):
+        ax.axvline(PAPER_RATIO, color="k", ls="--", lw=1, label="paper: 1/3")
+        ax.set_ylabel(name)
+    axes[0].legend(fontsize=8)
+    axes[1].set_xlabel("K− / K_total")
+    fig.suptitle(f"{faces} faces: ★ = measured optimum per K_total", fontsize=10)
+    return fig
+
+
+def fit_figure(study: FaceStudy, k_total: int, k_neg: int, faces: int = 6, frame_index: int = 0) -> Figure:
+    """One fit of ``study``: its face-label image, its label count against the bound (bars, log scale)
+    and its depth error |d̂ − d|/d; a configuration the study lacks gets a figure saying so."""
+    from matplotlib.figure import Figure
+
+    from csglab.viz import face_label_image
+
+    fig = Figure(figsize=(11, 3.2), layout="constrained")
+    axes = fig.subplots(1, 3, width_ratios=[1.3, 0.7, 1.3])
+    r = study.row(k_total, k_neg, faces, frame_index)
+    if r is None:
+        for ax in axes:
+            ax.set_axis_off()
+        fig.suptitle(f"({k_total}, {k_neg}, {faces} faces) was not fitted in this study", fontsize=10)
+        return fig
+    frame, rend = study.frames[frame_index], study.result.renderings[int(r.row)]
+    axes[0].imshow(face_label_image(rend.faces), interpolation="nearest")
+    axes[0].set_title(f"face labels ({int(r.n_face_labels)} distinct)", fontsize=9)
+    axes[0].set_axis_off()
+    axes[1].bar([0, 1], [r.n_face_labels, r.face_label_bound], color=["C0", "C3"])
+    axes[1].set_xticks([0, 1], ["measured", "bound"])
+    axes[1].set_yscale("log")
+    axes[1].set_title(f"{int(r.n_face_labels)} ≤ {int(r.face_label_bound)}", fontsize=9)
+    err = np.where(frame.valid, np.abs(rend.depth - frame.depth) / np.where(frame.valid, frame.depth, 1), np.nan)
+    im = axes[2].imshow(err, cmap="magma", vmin=0, vmax=0.2, interpolation="nearest")
+    axes[2].set_title(f"|d̂ − d| / d: AbsRel {r.absrel:.4f}", fontsize=9)
+    axes[2].set_axis_off()
+    fig.colorbar(im, ax=axes[2], shrink=0.8)
+    seg = "" if np.isnan(r.seg_acc) else f", SegAcc {r.seg_acc:.3f}"
+    fig.suptitle(f"{study.result.frames[frame_index]}  K_total={k_total}, K−={k_neg}, {faces} faces: "
+                 f"PP {int(r.pp)} (model {int(r.pp_model)}), PN {int(r.pn)} (model {int(r.pn_model)}){seg}",
+                 fontsize=10)
+    return fig
+
+
+def fit_app(study: FaceStudy, frame_index: int = 0):
+    """Sliders for K_total, K− and faces over the fits of ``study`` (no fitting: each move redraws
+    `fit_figure`), and a frame picker."""
+    import ipywidgets as widgets
+
+    t = study.table
+    ks, fs, ns = (sorted(int(v) for v in t[c].unique()) for c in ("k_total", "faces", "k_neg"))
+    step = int(np.gcd.reduce(np.diff(ns))) if len(ns) > 1 else 1
+    frames = {name: i for i, name in enumerate(study.result.frames)}
+    return widgets.interactive(
+        fit_figure, study=widgets.fixed(study),
+        k_total=widgets.SelectionSlider(options=ks, value=ks[0], description="K_total", continuous_update=False),
+        k_neg=widgets.IntSlider(value=ns[min(1, len(ns) - 1)], min=ns[0], max=ns[-1], step=step,
+                                description="K−", continuous_update=False),
+        faces=widgets.SelectionSlider(options=fs, value=fs[0], description="faces", continuous_update=False),
+        frame_index=widgets.Dropdown(options=frames, value=frame_index, description="frame"))
