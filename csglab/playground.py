@@ -409,8 +409,9 @@ def playground_app(playground: Playground | None = None, export_dir: str | Path 
                    frame: str = "room_000", steps: int = 200, show_3d: bool = True):
     """The ipywidgets app over ``playground``: frame picker and upload, sliders for K_total, K−, faces,
     steps and seed, a start choice, Fit (with a progress bar), the result panels, the metrics, a 3-D
-    view and a GLB export. Returns the top widget; ``app.playground`` and ``app.controls`` (a dict of
-    the widgets) are attached for tests and notebooks."""
+    view and a GLB export. Returns the top widget, with ``app.playground``, ``app.controls`` (a dict of
+    the widgets), ``app.fit_now()`` (press Fit) and ``app.setting()`` (the sliders' `Setting`) attached
+    for tests and notebooks."""
     import ipywidgets as W
 
     pg = playground or Playground()
@@ -552,6 +553,6 @@ def playground_app(playground: Playground | None = None, export_dir: str | Path 
     bottom = W.HBox([c["metrics"], W.VBox([c["view3d"], W.HBox([c["export"]]), c["export_msg"]])] if show_3d
                     else [c["metrics"], W.VBox([c["export"], c["export_msg"]])])
     app = W.VBox([controls, c["result"], bottom, upload])
-    app.playground, app.controls, app.fit_now = pg, c, on_fit
+    app.playground, app.controls, app.fit_now, app.setting = pg, c, on_fit, setting
     on_change()
     return app
