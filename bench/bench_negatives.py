@@ -28,42 +28,15 @@ import argparse
 import json
 import multiprocessing as mp
 import sys
-import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 import torch
 
-from csglab.losses import LossWeights
+from csglab.negatives import READINGS, fit_and_measure, summarise
 
 OBJECTS = ["box_with_hole", "cube_minus_cube", "donut", "table"]
 NEG_CONFIGS = [(12, 4), (24, 8)]
 CONTROLS = [(8, 0), (12, 0), (16, 0), (24, 0)]
-
-
-@dataclass(frozen=True)
-class Reading:
-    """One reading of the losses for negatives: its `LossWeights` and where negatives start."""
-
-    weights: LossWeights = field(default_factory=LossWeights)
-    neg_centers: str = "free"
-    note: str = ""
-
-
-READINGS = {
-    "R0": Reading(LossWeights(), note="kit before: negatives guided by free samples"),
-    "R1": Reading(LossWeights(neg_guide="occupied", tau=2.0), note="literal re-use: occupied guides, tau 2"),
-    "R2": Reading(LossWeights(neg_guide="false_positive"), note="guides: free samples the positives cover"),
-    "tau2": Reading(LossWeights(tau=2.0), note="CvxNet's overlap threshold alone"),
-    "cvxnet_guidance": Reading(LossWeights(guidance_form="cvxnet"), note="CvxNet's (1 - C)^2 guidance alone"),
-    "product": Reading(LossWeights(carve="product"), note="O = O+ (1 - O-) during descent"),
-    "occ_start": Reading(LossWeights(), neg_centers="occupied", note="negatives start on occupied samples"),
-    "H": Reading(LossWeights(hidden=0.5), note="hidden free space costs the positives 0.5"),
-    "H+R2": Reading(LossWeights(hidden=0.5, neg_guide="false_positive"), note="hidden + R2"),
-    "H+R2+occ": Reading(LossWeights(hidden=0.5, neg_guide="false_positive"), neg_centers="occupied",
-                        note="hidden + R2, negatives start on occupied samples"),
-}
 
 
 def _frame(name: str, size: tuple[int, int]):
@@ -74,71 +47,21 @@ def _frame(name: str, size: tuple[int, int]):
     return frame if (frame.height, frame.width) == (h, w) else frame.resized(height=h, width=w)
 
 
-def carved_share(prims, samples, limit: int = 200_000) -> float:
-    """Share of the occupied samples (y = 1) that a negative carves away: O− > ½ and O− ≥ O+."""
-    if prims.k_neg == 0:
-        return 0.0
-    occ = samples.points[samples.labels > 0.5][:: max(1, int((samples.labels > 0.5).sum()) // limit)]
-    with torch.no_grad():
-        cp = prims.positives.indicator(occ).amax(-1)
-        cn = prims.negatives.indicator(occ).amax(-1)
-    return float(((cn > 0.5) & (cn >= cp)).float().mean())
-
-
 def run_one(job: tuple) -> dict:
-    """One fit and its measures (module docstring)."""
-    from csglab.fit import polish, random_start
-    from csglab.metrics import absrel, neg_per_pos, seg_acc
-    from csglab.render import render
+    """One fit (`csglab.negatives.fit_and_measure`) as a log record."""
     from csglab.sampling import make_samples
 
     name, k, kn, reading, seed, steps, size, n_free = job
     torch.set_num_threads(1)
-    r = READINGS[reading] if kn else READINGS["R0"]
     frame = _frame(name, size)
-    t0 = time.perf_counter()
     samples = make_samples(frame, n_free=n_free, seed=seed)
-    start = random_start(k, kn, 6, seed=seed, samples=samples, neg_centers=r.neg_centers)
-    prims = polish(start, samples, steps=steps, seed=seed, weights=r.weights, progress=False).primitives
-    seconds = time.perf_counter() - t0
-    rd = render(prims, frame.camera, frame.height, frame.width, samples.normalisation)
-    rec = {"frame": name, "k_total": k, "k_neg": kn, "reading": reading if kn else "control", "seed": seed,
-           "steps": steps, "size": list(size), "absrel": absrel(frame, rd), "seg_acc": seg_acc(frame, rd),
-           "seconds_polish": seconds}
-    if kn:
-        rp = render(prims.positives, frame.camera, frame.height, frame.width, samples.normalisation)
-        rec.update(neg_per_pos=neg_per_pos(prims), delta_remove=absrel(frame, rp) - rec["absrel"],
-                   carved_share=carved_share(prims, samples))
-    return rec
+    rec = fit_and_measure(frame, samples, k, kn, reading if kn else "R0", seed=seed, steps=steps)
+    return {"frame": name, "k_total": k, "k_neg": kn, "reading": reading if kn else "control", "seed": seed,
+            "steps": steps, "size": list(size), **rec}
 
 
 def _key(r: dict) -> tuple:
     return r["frame"], r["k_total"], r["k_neg"], r["reading"], r["seed"], r["steps"], tuple(r["size"])
-
-
-def summarise(runs: list[dict]) -> dict:
-    """Per (reading, configuration): means; paired differences against the controls."""
-    by_key = {(r["frame"], r["seed"], r["k_total"], r["k_neg"], r["reading"]): r for r in runs}
-    out = {}
-    groups: dict[tuple, list[dict]] = {}
-    for r in runs:
-        groups.setdefault((r["reading"], r["k_total"], r["k_neg"]), []).append(r)
-    for (reading, k, kn), rs in sorted(groups.items()):
-        row = {"n": len(rs)}
-        for m in ("absrel", "seg_acc", "neg_per_pos", "delta_remove", "carved_share"):
-            v = [r[m] for r in rs if r.get(m) is not None]
-            if v:
-                row[m] = float(np.mean(v))
-        if kn:
-            row["share_delta_remove_pos"] = float(np.mean([r["delta_remove"] > 0 for r in rs]))
-            for label, ctrl in (("same_total", (k, 0)), ("same_positives", (k - kn, 0))):
-                d = [r["absrel"] - by_key[(r["frame"], r["seed"], *ctrl, "control")]["absrel"] for r in rs
-                     if (r["frame"], r["seed"], *ctrl, "control") in by_key]
-                if d:
-                    row[f"vs_{ctrl[0]}_{ctrl[1]}"] = {"mean_diff": float(np.mean(d)), "of": len(d),
-                                                      "wins": int(np.sum(np.array(d) < 0)), "what": label}
-        out[f"{reading} ({k},{kn})"] = row
-    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -176,14 +99,11 @@ def main(argv: list[str] | None = None) -> int:
         for line in log.read_text().splitlines():
             r = json.loads(line)
             done[_key(r)] = r
-    jobs = []
-    for name, seeds in frames:
-        for seed in seeds:
-            for k, kn in CONTROLS:
-                jobs.append((name, k, kn, "control", seed, args.steps, size, args.n_free))
-            for reading in readings:
-                for k, kn in NEG_CONFIGS:
-                    jobs.append((name, k, kn, reading, seed, args.steps, size, args.n_free))
+    # controls first, then one reading after another (in --readings order) over all frames
+    runs_of = [(k, kn, "control") for k, kn in CONTROLS]
+    runs_of += [(k, kn, reading) for reading in readings for k, kn in NEG_CONFIGS]
+    jobs = [(name, k, kn, reading, seed, args.steps, size, args.n_free)
+            for k, kn, reading in runs_of for name, seeds in frames for seed in seeds]
     todo = [j for j in jobs if (j[0], j[1], j[2], j[3], j[4], j[5], j[6]) not in done]
     print(f"bench_negatives: {len(todo)} of {len(jobs)} runs to do", file=sys.stderr)
     with mp.get_context("spawn").Pool(args.jobs) as pool:

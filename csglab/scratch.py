@@ -77,3 +77,23 @@ def reference_polish(prims: Primitives, points: Tensor, labels: Tensor, kind: Te
         loss.backward()
         opt.step()
     return Primitives.from_flat(raw.detach(), prims.k_total, prims.k_neg, prims.faces, prims.mode)
+
+
+def compare(prims: Primitives, points: Tensor, labels: Tensor, kind: Tensor,
+            weights: LossWeights | None = None) -> dict:
+    """`reference_terms` beside the fast `csglab.losses.loss_terms` on the same inputs: each term's
+    two values, and the largest absolute differences of the values and of the total's gradients with
+    respect to the flat parameter vector (`Primitives.to_flat`), with the gradient's scale."""
+    from csglab.losses import loss_terms
+
+    out, grads = {}, []
+    for name, fn in (("dense", reference_terms), ("fast", loss_terms)):
+        raw = prims.to_flat().detach().clone().requires_grad_(True)
+        t = fn(Primitives.from_flat(raw, prims.k_total, prims.k_neg, prims.faces, prims.mode), points,
+               labels, kind, weights)
+        t["total"].backward()
+        out[name] = {k: float(v.detach()) for k, v in t.items()}
+        grads.append(raw.grad)
+    return {"terms": {k: (out["dense"][k], out["fast"][k]) for k in out["dense"]},
+            "value_diff": max(abs(a - b) for a, b in zip(out["dense"].values(), out["fast"].values())),
+            "grad_diff": float((grads[0] - grads[1]).abs().max()), "grad_scale": float(grads[0].abs().max())}

@@ -1,0 +1,160 @@
+"""What negative primitives do in a fit, and the readings of the losses for them (paper Sec. Losses).
+
+The paper re-uses the sample loss and the auxiliary losses "for both O+(x) and O−(x)" and says no
+more; how the auxiliary terms apply to negatives is a reading. `READINGS` names the ones the kit
+measures side by side (bench/bench_negatives.py, notebook 04), each a `Reading`: `LossWeights`
+options (csglab.losses) and where negatives start (`csglab.fit.random_start`):
+
+- R0: negatives guided by free samples (y = 0), the kit's first reading;
+- R1: literal re-use: the positives' guide samples (y = 1) and CvxNet's τ = 2;
+- R2: guided by the free samples the positives cover (O+ > ½): where carving removes error;
+- H: the *hidden* term: free space a negative hides still costs the positives λ·O+², so positives
+  cannot grow under a negative for free (the kit's addition);
+- product, occ_start, tau2, cvxnet_guidance: one lever each (O = O+(1 − O−) during descent;
+  negatives starting on occupied samples; CvxNet's τ = 2 alone; its (1 − C)² guidance alone).
+
+What negatives do in one fit (`measure`): ``delta_remove`` = AbsRel with the negatives removed
+minus AbsRel with them (> 0: they carve something the fit needs), ``carved_share`` = share of the
+occupied samples a negative carves away (O− > ½ and O− ≥ O+: negatives eating true geometry), and
+Neg_per_pos (`csglab.metrics.neg_per_pos`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from csglab.losses import LossWeights
+from csglab.primitives import Primitives
+
+
+@dataclass(frozen=True)
+class Reading:
+    """One reading of the losses for negatives: its `LossWeights` and where negatives start."""
+
+    weights: LossWeights = field(default_factory=LossWeights)
+    neg_centers: str = "free"
+    note: str = ""
+
+
+READINGS: dict[str, Reading] = {
+    "R0": Reading(LossWeights(), note="negatives guided by free samples (the kit's first reading)"),
+    "R1": Reading(LossWeights(neg_guide="occupied", tau=2.0), note="literal re-use: occupied guides, tau 2"),
+    "R2": Reading(LossWeights(neg_guide="false_positive"), note="guides: free samples the positives cover"),
+    "H": Reading(LossWeights(hidden=0.5), note="hidden free space costs the positives 0.5"),
+    "H+R2": Reading(LossWeights(hidden=0.5, neg_guide="false_positive"), note="hidden 0.5 + R2"),
+    "H1+R2": Reading(LossWeights(hidden=1.0, neg_guide="false_positive"), note="hidden 1 + R2"),
+    "H.25+R2": Reading(LossWeights(hidden=0.25, neg_guide="false_positive"), note="hidden 0.25 + R2"),
+    "H+R2+occ": Reading(LossWeights(hidden=0.5, neg_guide="false_positive"), neg_centers="occupied",
+                        note="hidden 0.5 + R2, negatives start on occupied samples"),
+    "product": Reading(LossWeights(carve="product"), note="O = O+ (1 - O-) during descent"),
+    "occ_start": Reading(LossWeights(), neg_centers="occupied", note="negatives start on occupied samples"),
+    "tau2": Reading(LossWeights(tau=2.0), note="CvxNet's overlap threshold alone"),
+    "cvxnet_guidance": Reading(LossWeights(guidance_form="cvxnet"), note="CvxNet's (1 - C)^2 guidance alone"),
+}
+
+
+def carved_share(prims: Primitives, samples, limit: int = 200_000) -> float:
+    """Share of the occupied samples (y = 1) that a negative carves away: O− > ½ and O− ≥ O+
+    (at most ``limit`` of them, evenly strided)."""
+    if prims.k_neg == 0:
+        return 0.0
+    occupied = samples.labels > 0.5
+    pts = samples.points[occupied][:: max(1, int(occupied.sum()) // limit)]
+    with torch.no_grad():
+        cp = prims.positives.indicator(pts).amax(-1)
+        cn = prims.negatives.indicator(pts).amax(-1)
+    return float(((cn > 0.5) & (cn >= cp)).float().mean())
+
+
+def measure(prims: Primitives, frame, samples) -> dict:
+    """AbsRel and SegAcc of ``prims`` rendered at the frame's size, and what its negatives do:
+    Neg_per_pos, ``delta_remove`` and ``carved_share`` (module docstring; None without negatives)."""
+    from csglab.metrics import absrel, neg_per_pos, seg_acc
+    from csglab.render import render
+
+    rd = render(prims, frame.camera, frame.height, frame.width, samples.normalisation)
+    out = {"absrel": absrel(frame, rd), "seg_acc": seg_acc(frame, rd), "neg_per_pos": None,
+           "delta_remove": None, "carved_share": None}
+    if prims.k_neg:
+        rp = render(prims.positives, frame.camera, frame.height, frame.width, samples.normalisation)
+        out.update(neg_per_pos=neg_per_pos(prims), delta_remove=absrel(frame, rp) - out["absrel"],
+                   carved_share=carved_share(prims, samples))
+    return out
+
+
+def fit_and_measure(frame, samples, k_total: int, k_neg: int, reading: str | Reading = "R0", seed: int = 0,
+                    steps: int = 1000) -> dict:
+    """Random start (`csglab.fit.random_start`, centres on the samples) → `polish` with one reading
+    → `measure`; plus ``seconds_polish``."""
+    from csglab.fit import polish, random_start
+
+    r = READINGS[reading] if isinstance(reading, str) else reading
+    t0 = time.perf_counter()
+    start = random_start(k_total, k_neg, 6, seed=seed, samples=samples, neg_centers=r.neg_centers)
+    prims = polish(start, samples, steps=steps, seed=seed, weights=r.weights, progress=False).primitives
+    return {**measure(prims, frame, samples), "seconds_polish": time.perf_counter() - t0}
+
+
+def summarise(runs: list[dict]) -> dict:
+    """Per (reading, configuration) of ``runs`` (records with frame, seed, k_total, k_neg, reading —
+    "control" for the (K, 0) fits — and the `measure` keys): means, the share of fits with
+    delta_remove > 0, and paired AbsRel differences against (K, 0) and (K − K−, 0) on the same frame
+    and seed (mean difference and wins, a win being a lower AbsRel with negatives)."""
+    by_key = {(r["frame"], r["seed"], r["k_total"], r["k_neg"], r["reading"]): r for r in runs}
+    groups: dict[tuple, list[dict]] = {}
+    for r in runs:
+        groups.setdefault((r["reading"], r["k_total"], r["k_neg"]), []).append(r)
+    out = {}
+    for (reading, k, kn), rs in sorted(groups.items()):
+        row: dict = {"reading": reading, "k_total": k, "k_neg": kn, "n": len(rs)}
+        for m in ("absrel", "seg_acc", "neg_per_pos", "delta_remove", "carved_share"):
+            v = [r[m] for r in rs if r.get(m) is not None]
+            if v:
+                row[m] = float(np.mean(v))
+        if kn:
+            row["share_delta_remove_pos"] = float(np.mean([r["delta_remove"] > 0 for r in rs]))
+            for ctrl in ((k, 0), (k - kn, 0)):
+                d = np.array([r["absrel"] - by_key[(r["frame"], r["seed"], *ctrl, "control")]["absrel"]
+                              for r in rs if (r["frame"], r["seed"], *ctrl, "control") in by_key])
+                if len(d):
+                    row[f"vs_{ctrl[0]}_{ctrl[1]}"] = {"mean_diff": float(d.mean()), "of": len(d),
+                                                      "wins": int((d < 0).sum())}
+        out[f"{reading} ({k},{kn})"] = row
+    return out
+
+
+def comparison_figure(summary: dict, readings: list[str] | None = None, title: str = ""):
+    """Bars of mean AbsRel per reading at each configuration with negatives, beside the (K, 0) and
+    (K − K−, 0) controls (dashed lines), and the share of fits whose negatives carve usefully
+    (delta_remove > 0). ``summary``: a `summarise` result."""
+    from csglab.viz import Figure
+
+    rows = list(summary.values())
+    configs = sorted({(r["k_total"], r["k_neg"]) for r in rows if r["k_neg"]})
+    names = readings or sorted({r["reading"] for r in rows if r["reading"] != "control"})
+    fig = Figure(figsize=(4.2 * len(configs) + 3.5, 3.6), layout="constrained")
+    axes = fig.subplots(1, len(configs) + 1)
+    for ax, (k, kn) in zip(axes, configs, strict=False):
+        vals = [summary.get(f"{n} ({k},{kn})", {}).get("absrel", np.nan) for n in names]
+        ax.bar(range(len(names)), vals, color="tab:blue")
+        for ctrl, style in (((k, 0), "--"), ((k - kn, 0), ":")):
+            c = summary.get(f"control ({ctrl[0]},{ctrl[1]})")
+            if c:
+                ax.axhline(c["absrel"], ls=style, c="k", lw=1, label=f"({ctrl[0]}, 0)")
+        ax.set_xticks(range(len(names)), names, rotation=60, fontsize=8)
+        ax.set(title=f"({k}, {kn}): mean AbsRel", ylabel="AbsRel")
+        ax.legend(fontsize=8)
+    ax = axes[-1]
+    for i, (k, kn) in enumerate(configs):
+        vals = [summary.get(f"{n} ({k},{kn})", {}).get("share_delta_remove_pos", np.nan) for n in names]
+        ax.bar(np.arange(len(names)) + 0.4 * i, vals, width=0.4, label=f"({k}, {kn})")
+    ax.set_xticks(np.arange(len(names)) + 0.2, names, rotation=60, fontsize=8)
+    ax.set(title="fits whose negatives carve (Δ_remove > 0)", ylim=(0, 1))
+    ax.legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    return fig
