@@ -1,7 +1,7 @@
 """Benchmark / study: face counts and the K− ≈ K_total/3 ratio over the data_samples rooms (paper supp.
 Sec. "Face counts", "Optimal Ratio of Negative Primitives", Tables nyu_full, laion_6_full, laion_12_full).
 
-    .venv/bin/python bench/bench_faces.py [--size 120x160] [--steps 200] [--n-free 200000] [--seed 0]
+    .venv/bin/python bench/bench_faces.py [--size 120x160] [--steps 100] [--n-free 50000] [--seed 0]
         [--k-totals 12,24,36] [--faces12 12,24] [--rooms 24] [--real] [--log runs/bench_faces.jsonl]
         [--jobs 1] [--report]
 
@@ -16,8 +16,9 @@ holds, so an interrupted run resumes. ``--jobs N`` runs N frames at once (one to
 Prints one JSON object over the frames that have every configuration: labels ≤ bound for every fit, the
 mean label count per configuration and whether it rises with K− at each K_total, the AbsRel- and
 SegAcc-optimal K−/K_total per K_total beside the paper's 1/3, and 6 vs 12 faces at equal (K_total, K−).
-The paper's protocol for a random start is 1000 steps; 200 (its network-start polish) is what fits the
-2-core machine for 24 rooms × 27 configurations.
+The paper's protocol for a random start is 1000 steps (about 25 s a fit here, 4 h for the 648 fits); the
+defaults, 100 steps and 50000 free-space samples (about 5 s a fit on the shared 2-core machine), are what
+fits it in about an hour.
 """
 
 from __future__ import annotations
@@ -93,7 +94,8 @@ def _run_frame(name: str, configs: list[Config], args: argparse.Namespace) -> in
 
 def _report(args: argparse.Namespace, configs: list[Config], seconds: float) -> dict:
     settings = _settings(args)
-    rows = [json.loads(x) for x in args.log.read_text().splitlines() if x.strip()] if args.log.is_file() else []
+    lines = args.log.read_text().splitlines() if args.log.is_file() else []
+    rows = [json.loads(x) for x in lines if x.strip()]
     t = pd.DataFrame([r for r in rows if all(r.get(k) == v for k, v in settings.items())])
     names = {c.name for c in configs}
     if t.empty:
@@ -129,13 +131,13 @@ def _report(args: argparse.Namespace, configs: list[Config], seconds: float) -> 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--size", type=parse_size, default=(120, 160), help="HxW, height first")
-    ap.add_argument("--steps", type=int, default=200)
-    ap.add_argument("--n-free", type=int, default=200_000)
+    ap.add_argument("--steps", type=int, default=100)
+    ap.add_argument("--n-free", type=int, default=50_000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--k-totals", default="12,24,36")
     ap.add_argument("--faces12", default="12,24", help="K_totals also fitted with 12 faces ('' for none)")
     ap.add_argument("--rooms", type=int, default=24)
-    ap.add_argument("--real", action="store_true", help="also the real frame (../shared/real_rgbd), if present")
+    ap.add_argument("--real", action="store_true", help="also the real frame, if present")
     ap.add_argument("--log", type=Path, default=Path("runs/bench_faces.jsonl"))
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--report", action="store_true", help="only summarise the log")

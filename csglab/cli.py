@@ -23,6 +23,11 @@ fits K primitives (the last N negative) to one RGB-D frame by descent from a ran
 (`csglab.ensemble`) and writes ``table.csv`` / ``table.json`` (one row per model), ``zoo.png`` and the
 chosen fit's four files above (its metrics.json adds the strategy, the choice and seconds per stage).
 
+``csglab sweep (--sample NAME | --rgb … --depth … --camera …) --k-total K [--faces 6] [--steps 200]
+--out DIR`` fits K− = 0, 4, …, K − 4 (`csglab.faces`) and writes ``table.csv`` / ``table.json`` (labels,
+bound, PP / PN interactions, AbsRel, normals, SegAcc per K−) and ``labels.png``, ``interactions.png``,
+``ratio.png``.
+
 Bad options and bad files end with one line on stderr and exit status 2. Subcommands share the input
 options (`_add_input_args`), so ``train`` and ``fit --checkpoint PATH`` can be added beside ``fit``.
 """
@@ -140,6 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.set_defaults(run=cli_train)
     _add_ensemble_parser(sub)
     _add_train_zoo_parser(sub)
+    _add_sweep_parser(sub)
     return parser
 
 
@@ -401,6 +407,68 @@ def run_train_zoo(args: argparse.Namespace) -> int:
     if not args.quiet:
         for name, m in index["models"].items():
             print(f"{name:>6}: {m['status']}, {m['steps']} steps, {m['minutes']:.1f} min")
+    return 0
+
+
+# ---- sweep -------------------------------------------------------------------------------------
+
+SWEEP_FILES = ("table.csv", "table.json", "labels.png", "interactions.png", "ratio.png")
+
+
+def _add_sweep_parser(sub: Any) -> None:
+    """``csglab sweep``: one K− sweep at a fixed K_total on one frame (`csglab.faces`)."""
+    p = sub.add_parser(
+        "sweep", help="fit K− = 0, 4, …, K_total − 4 at one K_total; tabulate face counts, interactions",
+        description="Face-count study (paper supp. Face counts, Optimal Ratio of Negative Primitives): fit "
+                    "K− = 0, step, …, < K_total at one K_total by random start + polish, and write the "
+                    "table (table.csv, table.json: labels, the bound f·K+·(1+K−), measured and model PP / "
+                    "PN interactions, AbsRel, normals, SegAcc per K−) and figures (labels.png, "
+                    "interactions.png, ratio.png) to --out.")
+    _add_input_args(p)
+    p.set_defaults(size=(120, 160))
+    g = p.add_argument_group("sweep")
+    g.add_argument("--k-total", metavar="K", type=_positive, required=True, help="number of primitives")
+    g.add_argument("--faces", metavar="F", type=_positive, default=6, help="faces per primitive (default 6)")
+    g.add_argument("--k-neg-step", metavar="S", type=_positive, default=4, help="K− step (default 4)")
+    g.add_argument("--steps", metavar="S", type=_positive, default=200,
+                   help="polishing steps per fit (default 200)")
+    g.add_argument("--seed", metavar="SEED", type=int, default=0, help="seed of the starts and the sampling")
+    g.add_argument("--n-free", metavar="N", type=_positive, default=200_000,
+                   help="free-space samples drawn in the bounding box (default 200000)")
+    p.add_argument("--out", metavar="DIR", type=Path, required=True,
+                   help="output folder (created if missing; its five files are replaced)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.epilog = "--size defaults to 120x160 here."
+    p.set_defaults(run=run_sweep)
+
+
+def run_sweep(args: argparse.Namespace) -> int:
+    """``csglab sweep``: `csglab.faces.sweep` over `csglab.faces.sweep_configs` of one K_total on one
+    frame; writes `SWEEP_FILES`, all computed before the first is written."""
+    from csglab import faces
+    from csglab.viz import save_figure
+
+    configs = faces.sweep_configs((args.k_total,), args.faces, args.k_neg_step)
+    frame, source = _load_frame(args)
+    out = _check_out(args, SWEEP_FILES)
+    study = faces.sweep(frame, configs, args.steps, args.seed, args.n_free, progress=not args.quiet)
+    table = study.table.drop(columns="row")
+    figs = {"labels.png": faces.labels_figure(table, args.faces),
+            "interactions.png": faces.interactions_figure(table, args.faces),
+            "ratio.png": faces.ratio_figure(table, args.faces)}
+    best = faces.optimum(table).iloc[0]
+    doc = {"format": "csglab.sweep/1", "source": source, "k_total": args.k_total, "faces": args.faces,
+           "steps": args.steps, "seed": args.seed, "size": list(args.size), "n_free": args.n_free,
+           "optimum": json.loads(faces.optimum(table).to_json(orient="records"))[0],
+           "rows": json.loads(table.to_json(orient="records"))}
+    out.mkdir(parents=True, exist_ok=True)
+    write_bytes(out / "table.csv", table.to_csv(index=False).encode())
+    write_bytes(out / "table.json", _json_bytes(doc))
+    for name, fig in figs.items():
+        save_figure(fig, out / name)
+    if not args.quiet:
+        print(f"{len(table)} fits; lowest AbsRel {best.absrel:.4f} at K−={int(best.k_neg_absrel)} "
+              f"(K−/K_total {best.ratio_absrel:.2f}; paper 1/3) → {out}")
     return 0
 
 

@@ -111,7 +111,8 @@ def balanced_k_neg(k_total: int) -> float:
     return (k_total - 1) / 3
 
 
-def sweep_configs(k_totals: Sequence[int] = (12, 24, 36), faces: int = 6, step: int = 4) -> tuple[Config, ...]:
+def sweep_configs(k_totals: Sequence[int] = (12, 24, 36), faces: int = 6,
+                  step: int = 4) -> tuple[Config, ...]:
     """K− = 0, step, …, < K_total for each K_total (the paper's zoo for step 4 and 6 faces)."""
     if step < 1:
         raise ValueError(f"step must be ≥ 1, got {step}")
@@ -175,7 +176,8 @@ def face_table(result: EnsembleResult) -> pd.DataFrame:
                      "faces": f, "ratio": n / k, "n_face_labels": int(r.n_face_labels),
                      "face_label_bound": max_face_labels(f, k - n, n), "pp": pp, "pn": pn,
                      "pp_model": pp_m, "pn_model": pn_m, **{m: float(r[m]) for m in _METRICS},
-                     "seconds": float(r.seconds_start + r.seconds_polish + r.seconds_render + r.seconds_score),
+                     "seconds": float(r.seconds_start + r.seconds_polish + r.seconds_render
+                                       + r.seconds_score),
                      "row": int(i)})
     return pd.DataFrame(rows)
 
@@ -420,7 +422,8 @@ def fit_figure(study: FaceStudy, k_total: int, k_neg: int, faces: int = 6, frame
     axes[1].set_xticks([0, 1], ["measured", "bound"])
     axes[1].set_yscale("log")
     axes[1].set_title(f"{int(r.n_face_labels)} ≤ {int(r.face_label_bound)}", fontsize=9)
-    err = np.where(frame.valid, np.abs(rend.depth - frame.depth) / np.where(frame.valid, frame.depth, 1), np.nan)
+    d = np.where(frame.valid, frame.depth, 1.0)
+    err = np.where(frame.valid, np.abs(rend.depth - d) / d, np.nan)
     im = axes[2].imshow(err, cmap="magma", vmin=0, vmax=0.2, interpolation="nearest")
     axes[2].set_title(f"|d̂ − d| / d: AbsRel {r.absrel:.4f}", fontsize=9)
     axes[2].set_axis_off()
@@ -443,7 +446,8 @@ def fit_app(study: FaceStudy, frame_index: int = 0):
     frames = {name: i for i, name in enumerate(study.result.frames)}
     return widgets.interactive(
         fit_figure, study=widgets.fixed(study),
-        k_total=widgets.SelectionSlider(options=ks, value=ks[0], description="K_total", continuous_update=False),
+        k_total=widgets.SelectionSlider(options=ks, value=ks[0], description="K_total",
+                                        continuous_update=False),
         k_neg=widgets.IntSlider(value=ns[min(1, len(ns) - 1)], min=ns[0], max=ns[-1], step=step,
                                 description="K−", continuous_update=False),
         faces=widgets.SelectionSlider(options=fs, value=fs[0], description="faces", continuous_update=False),

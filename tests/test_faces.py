@@ -1,0 +1,169 @@
+"""csglab.faces: the PP/PN model and its balance, measured polytope overlaps, the face table of a sweep,
+its summaries and the pure figure functions behind the sliders."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from csglab import faces
+from csglab.csg import max_face_labels
+from csglab.data import load_sample
+from csglab.ensemble import PAPER_ZOO, parse_configs
+from csglab.metrics import neg_per_pos
+from csglab.primitives import Primitives
+
+
+def test_paper_examples_of_the_bound():
+    for (k_pos, k_neg), per_face in faces.PAPER_EXAMPLES.items():
+        for f in (6, 12):
+            assert max_face_labels(f, k_pos, k_neg) == per_face * f
+
+
+def test_interaction_model_counts():
+    assert faces.interaction_model(12, 0) == (66, 0)
+    assert faces.interaction_model(12, 4) == (28, 32)
+    assert faces.interaction_model(36, 12) == (276, 288)
+    with pytest.raises(ValueError, match="0 ≤ K− < K_total"):
+        faces.interaction_model(12, 12)
+
+
+@pytest.mark.parametrize("k_total", [4, 13, 37])
+def test_balance_point_equalises_pp_and_pn(k_total):
+    n = faces.balanced_k_neg(k_total)
+    assert n == int(n)  # (K−1)/3 is an integer for these K_total
+    pp, pn = faces.interaction_model(k_total, int(n))
+    assert pp == pn
+    k_pos = k_total - int(n)
+    assert math.isclose(pn, 2 * k_total ** 2 / 9, rel_tol=0.35)
+    # the balance point maximises the scarcer of the two counts
+    mins = [min(faces.interaction_model(k_total, j)) for j in range(k_total)]
+    assert int(np.argmax(mins)) == int(n) and k_pos > 0
+
+
+def test_sweep_configs_is_the_paper_zoo():
+    assert faces.sweep_configs() == PAPER_ZOO
+    assert {c.faces for c in faces.sweep_configs((12, 24), faces=12)} == {12}
+    assert [c.k_neg for c in faces.sweep_configs((12,))] == [0, 4, 8]
+
+
+def _cubes(centres, k_neg=0):
+    p = Primitives.cuboid(np.asarray(centres, dtype=float), np.ones((len(centres), 3)))
+    return p._replace(k_neg=k_neg)
+
+
+def test_overlap_matrix_overlapping_touching_and_far():
+    # 0 and 1 overlap by half a cube; 2 only shares a face with 0 (zero volume); 3 is far away
+    p = _cubes([[0, 0, 0], [0.5, 0, 0], [0, 1.0, 0], [5, 5, 5]])
+    m = faces.overlap_matrix(p)
+    assert m[0, 1] and m[1, 0]
+    assert not m[0, 2] and not m[0, 3] and not m.diagonal().any()
+    assert (m == m.T).all()
+
+
+def test_interactions_split_pp_and_pn_and_match_neg_per_pos():
+    # positives 0, 1 overlap; negative 2 overlaps both positives; negative 3 overlaps none
+    p = _cubes([[0, 0, 0], [0.6, 0, 0], [0.3, 0.4, 0], [0, 4, 0]], k_neg=2)
+    assert faces.interactions(p) == (1, 2)
+    r = Primitives.random(12, 4, seed=3, extent=0.2, size=(0.1, 0.25))
+    pp, pn = faces.interactions(r)
+    assert pn == pytest.approx(neg_per_pos(r) * r.k_pos)
+    assert 0 <= pp <= math.comb(r.k_pos, 2)
+
+
+def test_overlap_matrix_rejects_a_batch():
+    with pytest.raises(ValueError, match="unbatched"):
+        faces.overlap_matrix(Primitives.random(4, 1, batch=(2,)))
+
+
+@pytest.fixture(scope="module")
+def study():
+    frame = load_sample("room_000").resized(30, 40)
+    return faces.sweep([frame], parse_configs("12:0,12:4,12:0:12,12:4:12"), steps=5, n_free=2000)
+
+
+def test_face_table_rows_and_bound(study):
+    t = study.table
+    assert len(t) == 4 and set(t.faces) == {6, 12}
+    assert (t.n_face_labels <= t.face_label_bound).all() and (t.n_face_labels > 0).all()
+    bounds = [max_face_labels(f, 12 - n, n) for f, n in zip(t.faces, t.k_neg, strict=True)]
+    assert list(t.face_label_bound) == bounds
+    assert (t.pn[t.k_neg == 0] == 0).all()
+    for r in t.itertuples():
+        prims = study.result.primitives[r.row]
+        assert (r.pp, r.pn) == faces.interactions(prims)
+        assert (r.pp_model, r.pn_model) == faces.interaction_model(r.k_total, r.k_neg)
+        assert r.n_face_labels == len(np.unique(study.result.renderings[r.row].faces[
+            study.result.renderings[r.row].mask], axis=0))
+
+
+def test_summary_optimum_compare(study):
+    s = faces.summary(study.table)
+    assert set(s.frames) == {1} and s.within_bound.all()
+    o = faces.optimum(study.table)
+    assert len(o) == 2 and set(o.ratio_absrel) <= {0.0, 4 / 12}
+    row = o[o.faces == 6].iloc[0]
+    t6 = study.table[study.table.faces == 6]
+    assert row.absrel == t6.absrel.min() and row.paper_ratio == pytest.approx(1 / 3)
+    c = faces.compare_faces(study.table)
+    assert list(c.k_neg) == [-1, 0, 4]
+    assert np.allclose(c.d_absrel, c.absrel_12 - c.absrel_6)
+    with pytest.raises(ValueError, match="both 6 and 12 faces"):
+        faces.compare_faces(study.table[study.table.faces == 6])
+    with pytest.raises(ValueError, match="empty"):
+        faces.summary(study.table.iloc[:0])
+
+
+def test_fit_figure_shows_count_against_bound(study):
+    fig = faces.fit_figure(study, 12, 4, 12)
+    r = study.row(12, 4, 12)
+    assert f"{int(r.n_face_labels)} ≤ {int(r.face_label_bound)}" in [ax.get_title() for ax in fig.axes]
+    assert "PP" in fig.get_suptitle() and len(fig.axes) == 4  # three panels and a colour bar
+    assert "not fitted" in faces.fit_figure(study, 24, 8).get_suptitle()
+    app = faces.fit_app(study)
+    names = {getattr(w, "description", "") for w in app.children}
+    assert {"K_total", "K−", "faces", "frame"} <= names
+
+
+def test_model_figure_marks_balance_and_choice():
+    fig = faces.model_figure(13, 4)
+    assert "PP = 36, PN = 36" in fig.axes[0].get_title()
+    assert len(fig.axes[0].lines) == 5
+    with pytest.raises(ValueError):
+        faces.model_figure(12, 12)
+    app = faces.model_app()
+    k = next(w for w in app.children if getattr(w, "description", "") == "K_total")
+    n = next(w for w in app.children if getattr(w, "description", "") == "K−")
+    k.value = 12
+    assert n.max == 11
+
+
+def test_study_figures(study):
+    for fn in (faces.labels_figure, faces.interactions_figure, faces.ratio_figure):
+        fig = fn(study.table)
+        assert fig.axes
+    assert faces.labels_figure(study.table).axes[0].get_yscale() == "log"
+    with pytest.raises(ValueError, match="no 8-face"):
+        faces.labels_figure(study.table, faces=8)
+    assert isinstance(faces.PAPER_TABLES["laion_12_full (AbsRel, 12 faces)"][(36, 12)], float)
+    assert isinstance(study.table, pd.DataFrame)
+
+
+def test_sweep_cli_writes_table_and_figures(tmp_path, capsys):
+    import json
+
+    from csglab.cli import SWEEP_FILES, main
+
+    out = tmp_path / "sw"
+    rc = main(["sweep", "--sample", "room_001", "--k-total", "8", "--size", "30x40", "--steps", "3",
+               "--n-free", "1000", "--out", str(out), "--quiet"])
+    assert rc == 0 and sorted(p.name for p in out.iterdir()) == sorted(SWEEP_FILES)
+    doc = json.loads((out / "table.json").read_text())
+    assert [r["k_neg"] for r in doc["rows"]] == [0, 4]
+    assert doc["optimum"]["paper_ratio"] == pytest.approx(1 / 3)
+    bad = tmp_path / "bad"
+    assert main(["sweep", "--sample", "room_001", "--k-total", "8", "--faces", "3", "--out", str(bad)]) == 2
+    assert "faces must be ≥ 4" in capsys.readouterr().err and not bad.exists()
