@@ -69,10 +69,10 @@ def random_start(k_total: int, k_neg: int = 0, faces: int = 6, seed: int = 0,
                  mode: str | None = None, neg_centers: str = "free") -> Primitives:
     """A random start for a normalised frame (`Primitives.random`: random orientations, half-sizes
     uniform in ``size``, δ = 175); the positives are those of ``random_start(k_total − k_neg, 0)``
-    with the same seed, so that fits with and without negatives compare in pairs. With ``samples``, positive centres are random occupied samples and
-    negative centres random free ones (``neg_centers="free"``) or random occupied ones
-    (``"occupied"``, inside the geometry the positives will cover); without, centres are uniform in
-    [−0.4, 0.4]³. Deterministic per ``seed``."""
+    with the same seed, so that fits with and without negatives compare in pairs. With ``samples``,
+    positive centres are random occupied samples and negative centres random free ones
+    (``neg_centers="free"``) or random occupied ones (``"occupied"``, inside the geometry the
+    positives will cover); without, centres are uniform in [−0.4, 0.4]³. Deterministic per ``seed``."""
     if neg_centers not in ("free", "occupied"):
         raise ValueError(f"neg_centers must be 'free' or 'occupied', got {neg_centers!r}")
     p = Primitives.random(k_total - k_neg, 0, faces, seed=seed, mode=mode, batch=batch, size=size)

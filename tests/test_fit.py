@@ -43,14 +43,14 @@ def test_schedule_values():
 def test_polish_lowers_the_loss_and_is_deterministic():
     s = _ball()
     start = random_start(4, 1, 6, seed=0, samples=s)
-    a = polish(start, s, steps=40, seed=3, progress=False)
-    b = polish(start, s, steps=40, seed=3, progress=False)
-    c = polish(start, s, steps=40, seed=4, progress=False)
-    assert a.history["total"][-5:].mean() < 0.75 * a.history["total"][:5].mean()  # seeds 3-5: 0.50-0.69
+    a = polish(start, s, steps=60, seed=3, progress=False)
+    b = polish(start, s, steps=60, seed=3, progress=False)
+    c = polish(start, s, steps=60, seed=4, progress=False)
+    assert a.history["total"][-5:].mean() < 0.75 * a.history["total"][:5].mean()  # seeds 3-5: 0.51-0.56
     assert torch.equal(a.primitives.to_flat(), b.primitives.to_flat())
     assert not torch.equal(a.primitives.to_flat(), c.primitives.to_flat())
     assert set(a.history) >= {"sample", "surface", "overlap", "unique", "guidance", "localisation", "total"}
-    assert a.history["total"].shape == (40,)
+    assert a.history["total"].shape == (60,)
 
 
 def test_batched_polish_equals_separate_polishes():
