@@ -163,3 +163,17 @@ def test_app_shows_messages_not_tracebacks(pg, tmp_path):
     assert "wrote" in c["export_msg"].value and len(list(tmp_path.glob("*.glb"))) == 1
     c["add"].click()  # nothing uploaded
     assert "no RGB image was uploaded" in c["upload_msg"].value
+
+
+def test_network_start_from_a_zoo(tmp_path):
+    from csglab.ensemble import Config, checkpoint_path
+    from csglab.net import PrimitiveNet, save_checkpoint
+
+    save_checkpoint(checkpoint_path(tmp_path, Config(4, 1)), PrimitiveNet(4, 1), {"size": [32, 40]})
+    pg = Playground(size=(30, 40), n_free=2000, include_real=False, zoo_dir=tmp_path)
+    net = pg.fit(Setting("room_000", 4, 1, 6, 5, 0, "network"))
+    rnd = pg.fit(Setting("room_000", 4, 1, 6, 5, 0, "random"))
+    assert len(pg.cache) == 2 and net.primitives.k_neg == 1
+    assert not np.allclose(net.primitives.center.numpy(), rnd.primitives.center.numpy())
+    app = playground_app(pg, show_3d=False)
+    assert app.controls["start"].options == ("random", "network")
