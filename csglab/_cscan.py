@@ -90,7 +90,7 @@ static inline void add_grad(double *g, int K, int F, int k, float gphi, const fl
 
 int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int K, int F, int kpos,
              const float *nrm, const float *bias, const float *delta, const float *ctr,
-             float sigma, int G, float tau, int neg_guide, int carve, int nthreads,
+             float sigma, int G, float tau, int neg_guide, int carve, float split, int nthreads,
              int32_t *arg_pos, float *sum_pos, int32_t *arg_neg, float *sum_neg,
              float *topv, int32_t *topi, float *locv, int32_t *loci, double *vals, double *grads) {
     if (F > FMAX) return -1;
@@ -263,8 +263,10 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
             /* pass 2, sample loss: O = relu(O+ - O-) (carve 0; carve 1: O+ (1 - O-)); O = O+ without
                negatives; O+- = C of the arg-min phi; SSE = sum (O - y)^2 over free / surface points and
                its exact gradient, which reaches only the winners: dSSE/dphi+- = 2 (O - y) dO/dC+- dC/dphi
-               (zero where relu clips). Hidden (with negatives): sum over free points with y = 0 under a
-               negative (O- > 1/2) of O+^2, its gradient through O+ only. */
+               (zero where relu clips); with split s the positive's share is (1 - s) of that plus
+               s 2 (O+ - y) dC+/dphi (the positives' own error, as if there were no negatives).
+               Hidden (with negatives): sum over free points with y = 0 under a negative (O- > 1/2) of
+               O+^2, its gradient through O+ only. */
             for (int l = 0; l < nl; l++) {
                 int kp = ap[l], kn = an[l];
                 float cp = CK[kp * LANES + l], cn = K > kpos ? CK[kn * LANES + l] : 0.f;
@@ -277,7 +279,8 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
                 double *g = gs + (fr ? 0 : R);
                 for (int set = 0; set < (K > kpos ? 2 : 1); set++) {
                     int k = set ? kn : kp;
-                    float gphi = 2.0f * r * (set ? don : dop) * DC[k * LANES + l];
+                    float gr = set ? r * don : (K > kpos ? (1.f - split) * r * dop + split * (cp - yl) : r);
+                    float gphi = 2.0f * gr * DC[k * LANES + l];
                     if (gphi != 0.f)
                         add_grad(g, K, F, k, gphi, W + (int64_t)k * F * LANES + l,
                                  H + (int64_t)k * F * LANES + l, PHI[k * LANES + l], delta[k],
@@ -436,7 +439,7 @@ def _ptr(t: torch.Tensor) -> ctypes.c_void_p:
 
 def scan(points: torch.Tensor, labels: torch.Tensor, free: torch.Tensor, normals: torch.Tensor,
          bias: torch.Tensor, delta: torch.Tensor, center: torch.Tensor, k_pos: int, sigma: float, g: int,
-         tau: float, neg_guide: int = 0, carve: int = 0) -> dict[str, torch.Tensor]:
+         tau: float, neg_guide: int = 0, carve: int = 0, split: float = 0.0) -> dict[str, torch.Tensor]:
     """Run the kernel on CPU tensors of one primitive set: points (N, 3), labels (N,), free (N,) bool,
     normals (K, f, 3), bias (K, f), delta (K,), center (K, 3). Returns a dict of arg_pos, sum_pos,
     arg_neg, sum_neg (N,), top_val / top_idx (T, K, G), loc_val / loc_idx (T, K) per thread, and,
@@ -444,7 +447,8 @@ def scan(points: torch.Tensor, labels: torch.Tensor, free: torch.Tensor, normals
     Σ relu(S− − τ)², Σ hidden O+²) and ``grads`` (4, R): the gradients of the first two, of the overlap
     sum and of the hidden sum with respect to [normals (K·f·3) | bias (K·f) | delta (K)].
     ``neg_guide``: the negatives' guide points, 0 free (y = 0), 1 occupied, 2 free with O+ > ½;
-    ``carve``: 0 O = relu(O+ − O−), 1 O = O+·(1 − O−)."""
+    ``carve``: 0 O = relu(O+ − O−), 1 O = O+·(1 − O−); ``split`` s: the positives' sample-loss gradient
+    is (1 − s) of the joint one plus s of their own error's (`csglab.losses.LossWeights.split`)."""
     lib = load()
     assert lib is not None
     n, (k, f) = points.shape[0], bias.shape
@@ -461,6 +465,7 @@ def scan(points: torch.Tensor, labels: torch.Tensor, free: torch.Tensor, normals
     rc = lib.csg_scan(ctypes.c_int(n), *(_ptr(t) for t in c[:3]), ctypes.c_int(k), ctypes.c_int(f),
                       ctypes.c_int(k_pos), *(_ptr(t) for t in c[3:]), ctypes.c_float(sigma), ctypes.c_int(g),
                       ctypes.c_float(tau), ctypes.c_int(neg_guide), ctypes.c_int(carve),
+                      ctypes.c_float(split),
                       ctypes.c_int(threads), *(_ptr(t) for t in out.values()))
     if rc == -1:
         raise ValueError(f"the C scan kernel supports at most 64 faces, got {f}")

@@ -65,6 +65,7 @@ class LossWeights:
     localisation: float = 1.0
     manhattan: float = 0.0
     hidden: float = 0.0
+    split: float = 0.0
     tau: float = 1.0
     guidance_k: int = 20
     sigma: float = SIGMA
@@ -73,6 +74,8 @@ class LossWeights:
     carve: str = "relu"
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.split, (int, float)) and 0.0 <= self.split <= 1.0):
+            raise ValueError(f"LossWeights.split must be in [0, 1], got {self.split!r}")
         for name in (*TERMS, "tau", "sigma"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v == v and abs(v) != float("inf")) or v < 0:
@@ -174,10 +177,10 @@ def _scan_torch(points: Tensor, labels: Tensor, free: Tensor, normals: Tensor, b
 
 def _scan_c(points: Tensor, labels: Tensor, free: Tensor, normals: Tensor, bias: Tensor, delta: Tensor,
             center: Tensor, k_pos: int, sigma: float, g: int, tau: float, neg_guide: int = 0,
-            carve: int = 0) -> Scan:
+            carve: int = 0, split: float = 0.0) -> Scan:
     """The scan by the fused C kernel (CPU), merging its per-thread top-G and nearest lists."""
     o = _cscan.scan(points, labels, free, normals, bias, delta, center, k_pos, sigma, g, tau,
-                    neg_guide, carve)
+                    neg_guide, carve, split)
     k, f = bias.shape
     tv = o["top_val"].permute(1, 0, 2).reshape(k, -1)
     ti = o["top_idx"].permute(1, 0, 2).reshape(k, -1).long()
@@ -214,7 +217,22 @@ def scan(prims: Primitives, points: Tensor, labels: Tensor, free: Tensor, weight
             raise ValueError("the C scan runs on CPU tensors only")
         if use_c and _cscan.load() is None:
             raise ValueError("the C scan kernel could not be built here (no C compiler with OpenMP?)")
-        return _scan_c(*args, CARVES.index(w.carve)) if use_c else _scan_torch(*args)
+        return _scan_c(*args, CARVES.index(w.carve), float(w.split)) if use_c else _scan_torch(*args)
+
+
+def carved(c_pos: Tensor, c_neg: Tensor, y: Tensor, w: LossWeights) -> tuple[Tensor, Tensor]:
+    """O during descent from O+ and O− (``w.carve``: relu(O+ − O−) or O+·(1 − O−)) and the split's
+    zero-valued correction: with s = ``w.split`` the positives' gradient of (O − y)² is (1 − s) of the
+    joint one plus s of their own error's, (O+ − y)², whose value the correction cancels:
+
+        O = relu(Õ+ − O−),  Õ+ = s·sg(O+) + (1 − s)·O+,  correction = s·((O+ − y)² − (sg(O+) − y)²)
+
+    (sg: stop-gradient; the negatives' gradient is the joint one)."""
+    s = w.split
+    c_split = s * c_pos.detach() + (1 - s) * c_pos if s else c_pos
+    occ = c_split * (1 - c_neg) if w.carve == "product" else torch.relu(c_split - c_neg)
+    fix = s * ((c_pos - y).square() - (c_pos.detach() - y).square()) if s else 0
+    return occ, fix
 
 
 def _masked_mean(v: Tensor, mask: Tensor) -> Tensor:
@@ -245,13 +263,13 @@ def _set_terms(normals: Tensor, offsets: Tensor, center: Tensor, delta: Tensor, 
         def winner_c(arg: Tensor) -> Tensor:
             return indicator(_phi(normals[arg], bias[arg], delta[arg], x), w.sigma)
 
-        occ = winner_c(sc.arg_pos)
-        hidden = occ.sum() * 0
+        c_pos = winner_c(sc.arg_pos)
+        occ, hidden, err = c_pos, c_pos.sum() * 0, 0
         if k > k_pos:
             c_neg = winner_c(sc.arg_neg)
-            hidden = (occ.square() * (free & (y <= 0.5) & (c_neg.detach() > 0.5))).sum() / n_free
-            occ = occ * (1 - c_neg) if w.carve == "product" else torch.relu(occ - c_neg)
-        err = (occ - y).square()
+            hidden = (c_pos.square() * (free & (y <= 0.5) & (c_neg.detach() > 0.5))).sum() / n_free
+            occ, err = carved(c_pos, c_neg, y, w)
+        err = (occ - y).square() + err
         terms = {"sample": _masked_mean(err, free), "surface": _masked_mean(err, ~free), "hidden": hidden}
 
     for lo, hi, sums in ((0, k_pos, sc.sum_pos), (k_pos, k, sc.sum_neg)):

@@ -10,6 +10,9 @@ options (csglab.losses) and where negatives start (`csglab.fit.random_start`):
 - R2: guided by the free samples the positives cover (O+ > ½): where carving removes error;
 - H: the *hidden* term: free space a negative hides still costs the positives λ·O+², so positives
   cannot grow under a negative for free (the kit's addition);
+- S: the *split*: the positives' sample-loss gradient is (1 − s) of the joint one plus s of their
+  own error's, as if there were no negatives (s = 1: the positives follow the (K − K−, 0) fit
+  exactly, and the negatives carve what they over-cover; the kit's addition);
 - product, occ_start, tau2, cvxnet_guidance: one lever each (O = O+(1 − O−) during descent;
   negatives starting on occupied samples; CvxNet's τ = 2 alone; its (1 − C)² guidance alone).
 
@@ -48,6 +51,10 @@ READINGS: dict[str, Reading] = {
     "H+R2": Reading(LossWeights(hidden=0.5, neg_guide="false_positive"), note="hidden 0.5 + R2"),
     "H1+R2": Reading(LossWeights(hidden=1.0, neg_guide="false_positive"), note="hidden 1 + R2"),
     "H.25+R2": Reading(LossWeights(hidden=0.25, neg_guide="false_positive"), note="hidden 0.25 + R2"),
+    "S1+R2": Reading(LossWeights(split=1.0, neg_guide="false_positive"),
+                     note="split 1 (positives fit as if alone) + R2"),
+    "S.5+R2": Reading(LossWeights(split=0.5, neg_guide="false_positive"), note="split 0.5 + R2"),
+    "S1": Reading(LossWeights(split=1.0), note="split 1, R0 guides"),
     "H+R2+occ": Reading(LossWeights(hidden=0.5, neg_guide="false_positive"), neg_centers="occupied",
                         note="hidden 0.5 + R2, negatives start on occupied samples"),
     "product": Reading(LossWeights(carve="product"), note="O = O+ (1 - O-) during descent"),

@@ -14,7 +14,7 @@ import torch
 from torch import Tensor
 
 from csglab.fit import lr_at
-from csglab.losses import TERMS, LossWeights
+from csglab.losses import TERMS, LossWeights, carved
 from csglab.primitives import Primitives, halfspaces, indicator, smooth_max
 from csglab.sampling import KIND_FREE
 
@@ -33,10 +33,10 @@ def reference_terms(prims: Primitives, points: Tensor, labels: Tensor, kind: Ten
     terms = {t: c.sum() * 0 for t in TERMS}
     if prims.k_neg:
         occ_neg = c[:, kp:].amax(1)  # O−
-        occ = occ_pos * (1 - occ_neg) if w.carve == "product" else torch.relu(occ_pos - occ_neg)
+        occ, split_fix = carved(occ_pos, occ_neg, labels, w)  # O, and the split's correction
         hidden = free & ~occupied & (occ_neg.detach() > 0.5)  # free space a negative hides
         terms["hidden"] = (occ_pos.square() * hidden).sum() / free.sum().clamp(min=1)
-    err = (occ - labels).square()
+    err = (occ - labels).square() + (split_fix if prims.k_neg else 0)
     terms["sample"] = err[free].mean() if free.any() else err.sum() * 0
     terms["surface"] = err[~free].mean() if (~free).any() else err.sum() * 0
     neg_guide = {"free": ~occupied, "occupied": occupied,

@@ -45,6 +45,8 @@ READINGS = {
     "cvxnet guidance": LossWeights(guidance_form="cvxnet"),
     "product carve + hidden": LossWeights(carve="product", hidden=0.5),
     "relu + hidden + R2": LossWeights(hidden=0.3, neg_guide="false_positive", tau=2.0),
+    "split 1 + R2": LossWeights(split=1.0, neg_guide="false_positive"),
+    "split 0.5, product": LossWeights(split=0.5, carve="product"),
 }
 
 

@@ -117,4 +117,4 @@ def test_evaluate_keys_are_complete_and_finite():
     assert m["face_label_bound"] == 6 * 3 * 2 and 1 <= m["n_face_labels"] <= m["face_label_bound"]
     assert all(np.isfinite(v) for k, v in m.items() if k != "seg_acc")
     with pytest.raises(ValueError):
-        evaluate(gt.resized(32, 24), render(prims, CAM, normalisation=norm))
+        evaluate(gt.resized(24, 32), render(prims, CAM, normalisation=norm))
