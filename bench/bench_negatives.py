@@ -74,6 +74,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--frames", default=None, help="comma-separated frame names (override the stage's)")
     ap.add_argument("--log", type=Path, default=None)
+    ap.add_argument("--summary-only", action="store_true",
+                    help="summarise the log's finished runs, run nothing")
     args = ap.parse_args(argv)
     readings = args.readings.split(",")
     for r in readings:
@@ -104,16 +106,16 @@ def main(argv: list[str] | None = None) -> int:
     runs_of += [(k, kn, reading) for reading in readings for k, kn in NEG_CONFIGS]
     jobs = [(name, k, kn, reading, seed, args.steps, size, args.n_free)
             for k, kn, reading in runs_of for name, seeds in frames for seed in seeds]
-    todo = [j for j in jobs if (j[0], j[1], j[2], j[3], j[4], j[5], j[6]) not in done]
+    todo = [] if args.summary_only else [j for j in jobs if tuple(j[:7]) not in done]
     print(f"bench_negatives: {len(todo)} of {len(jobs)} runs to do", file=sys.stderr)
-    with mp.get_context("spawn").Pool(args.jobs) as pool:
+    with mp.get_context("spawn").Pool(min(args.jobs, max(1, len(todo)))) as pool:
         for rec in pool.imap_unordered(run_one, todo):
             done[_key(rec)] = rec
             with log.open("a") as f:
                 f.write(json.dumps(rec) + "\n")
             print(f"{rec['frame']} {rec['reading']} ({rec['k_total']},{rec['k_neg']}) s{rec['seed']}: "
                   f"AbsRel {rec['absrel']:.4f} Δ_remove {rec.get('delta_remove', 0):+.4f}", file=sys.stderr)
-    wanted = {(j[0], j[1], j[2], j[3], j[4], j[5], j[6]) for j in jobs}
+    wanted = {tuple(j[:7]) for j in jobs}
     runs = [r for key, r in done.items() if key in wanted]
     out = {"bench": "negatives", "stage": args.stage, "steps": args.steps, "size": list(size),
            "readings": {r: READINGS[r].note for r in readings},

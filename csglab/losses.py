@@ -57,21 +57,22 @@ class LossWeights:
     ``tau`` is the overlap threshold τ, ``guidance_k`` the G of the guidance loss, ``sigma`` the
     indicator slope σ of C = sigmoid(−σΦ)."""
 
-    sample: float = 1.0
+    sample: float = 1.0  # the paper's terms, CvxNet's weights
     surface: float = 0.1
     overlap: float = 0.1
     unique: float = 0.001
     guidance: float = 0.01
     localisation: float = 1.0
     manhattan: float = 0.0
-    hidden: float = 0.0
-    split: float = 0.0
-    tau: float = 1.0
+    tau: float = 1.0  # and their constants
     guidance_k: int = 20
     sigma: float = SIGMA
+    # how the terms apply to negatives (module docstring; csglab.negatives measures the readings)
     neg_guide: str = "free"
     guidance_form: str = "phi"
     carve: str = "relu"
+    hidden: float = 0.0
+    split: float = 0.0
 
     def __post_init__(self) -> None:
         if not (isinstance(self.split, (int, float)) and 0.0 <= self.split <= 1.0):
