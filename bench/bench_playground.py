@@ -3,8 +3,9 @@
 Workload: the playground app (`csglab.playground.playground_app`) on data_samples room_000 at 120×160,
 (K_total, K−) = (12, 4), 6 faces, 200 polishing steps from a random start. "Fit → shown" is the time
 from the Fit button's click to the result panels (RGB | GT depth | fitted depth | normals | face labels)
-and the metrics being set on their widgets, over ``--runs`` uncached fits (seeds 0, 1, …); the 3-D
-view, drawn after them, is timed separately. "Cached redraw" moves the seed slider back to an already
+and the image metrics (AbsRel, normals, SegAcc, face labels) being set on their widgets, over ``--runs``
+uncached fits (seeds 0, 1, …); the metrics that need the primitives (AUC, OA distance, Neg_per_pos) and
+the 3-D view follow, and are timed separately. "Cached redraw" moves the seed slider back to an already
 fitted seed (result, metrics and 3-D view all from the cache). One warm-up fit comes first. Prints one
 JSON object: medians, every run, the load average and the torch threads.
 
@@ -43,8 +44,12 @@ def main() -> None:
     c = app.controls
     c["k_total"].value, c["k_neg"].value, c["faces"].value = 12, 4, 6
     marks: dict[str, float] = {}
-    c["metrics"].observe(lambda _: marks.setdefault("shown", time.perf_counter()), names="value")
-    fit_s, done_s, work_s = [], [], []
+
+    def mark(_change) -> None:  # first the image metrics beside the result, then the completed table
+        marks["complete" if "shown" in marks else "shown"] = time.perf_counter()
+
+    c["metrics"].observe(mark, names="value")
+    fit_s, done_s, work_s, complete_s = [], [], [], []
     for seed in range(args.runs):
         c["seed"].value = seed
         marks.clear()
@@ -53,6 +58,7 @@ def main() -> None:
         done_s.append(time.perf_counter() - t0)
         assert "fitted" in c["status"].value, c["status"].value
         fit_s.append(marks["shown"] - t0)
+        complete_s.append(marks["complete"] - t0)
         work_s.append(pg.cached(app.setting()).metrics["seconds"])
     cached_s = []
     for i in range(args.runs):
@@ -65,8 +71,9 @@ def main() -> None:
         "bench": "playground", "size": list(pg.size), "k_total": 12, "k_neg": 4, "faces": 6,
         "steps": args.steps, "n_free": pg.n_free, "runs": args.runs,
         "fit_to_shown_s": round(med_fit, 3), "fit_to_shown_runs": [round(t, 3) for t in fit_s],
+        "all_metrics_shown_s": round(statistics.median(complete_s), 3),
         "fit_with_3d_s": round(statistics.median(done_s), 3),
-        "fit_render_metrics_s": round(statistics.median(work_s), 3),
+        "fit_render_s": round(statistics.median(work_s), 3),
         "cached_redraw_s": round(med_cached, 4), "cached_redraw_runs": [round(t, 4) for t in cached_s],
         "target_fit_s": TARGET_FIT_S, "target_cached_s": TARGET_CACHED_S,
         "meets_targets": med_fit <= TARGET_FIT_S and med_cached <= TARGET_CACHED_S,

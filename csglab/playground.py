@@ -39,6 +39,7 @@ from matplotlib.figure import Figure
 from PIL import Image
 
 from csglab.atomic import write_bytes
+from csglab.csg import max_face_labels
 from csglab.data import RGBDFrame, list_samples, load_real_frame, load_rgbd, load_sample, real_rgbd_dir
 from csglab.fit import polish, random_start
 from csglab.metrics import evaluate
@@ -63,8 +64,10 @@ METRIC_ROWS = (("absrel", "AbsRel", "{:.4f}"), ("normal_mean", "normals, mean °
                ("auc_5", "AUC@5 cm", "{:.3f}"), ("oa_mean", "OA distance, mean m", "{:.3f}"),
                ("seg_acc", "SegAcc", "{:.3f}"), ("n_face_labels", "face labels", "{}"),
                ("face_label_bound", "bound f·K⁺·(1+K⁻)", "{}"), ("neg_per_pos", "Neg_per_pos", "{:.2f}"),
-               ("miss_fraction", "rays that miss", "{:.3f}"), ("seconds", "seconds (fit + render + metrics)",
-                                                               "{:.2f}"))
+               ("miss_fraction", "rays that miss", "{:.3f}"), ("seconds", "seconds (fit + render)", "{:.2f}"),
+               ("seconds_metrics", "seconds (3-D metrics)", "{:.2f}"))
+PENDING_KEYS = ("auc_10", "auc_5", "oa_mean", "neg_per_pos", "seconds_metrics")
+"""Metrics that `Playground.complete` adds after the result is shown."""
 
 
 def starts(zoo_dir: str | Path | None = None) -> tuple[str, ...]:
@@ -128,7 +131,10 @@ def check_setting(s: Setting, frames: list[str] | None = None, zoo_dir: str | Pa
 
 @dataclass
 class FitResultView:
-    """One cached fit: the primitives (normalised frame), rendering, metrics and the drawn figure."""
+    """One cached fit: the primitives (normalised frame), rendering, metrics and the drawn figure.
+
+    ``complete`` is False while ``metrics`` holds only the image metrics (AbsRel, normals, SegAcc, face
+    labels); `Playground.complete` adds those that need the primitives (AUC, OA distance, Neg_per_pos)."""
 
     setting: Setting
     primitives: Primitives
@@ -138,6 +144,7 @@ class FitResultView:
     seconds: float
     png: bytes = b""
     view3d: bytes | None = None
+    complete: bool = False
 
 
 # --------------------------------------------------------------------------- pure drawing
@@ -159,13 +166,14 @@ def figure_png(fig: Figure, dpi: int = 80) -> bytes:
     return buf.getvalue()
 
 
-def metrics_html(metrics: dict) -> str:
-    """The metrics of a fit as a small HTML table (None → —)."""
+def metrics_html(metrics: dict, pending: bool = False) -> str:
+    """The metrics of a fit as a small HTML table (None → —, or … while ``pending``)."""
     rows = []
     for key, name, fmt in METRIC_ROWS:
         v = metrics.get(key)
+        empty = "…" if pending and key in PENDING_KEYS else "—"
         rows.append(f"<tr><td>{html.escape(name)}</td><td style='text-align:right'>"
-                    f"{'—' if v is None else fmt.format(v)}</td></tr>")
+                    f"{empty if v is None else fmt.format(v)}</td></tr>")
     return "<table class='csglab-metrics'>" + "".join(rows) + "</table>"
 
 
@@ -341,13 +349,26 @@ class Playground:
         result = polish(start, samples, steps=s.steps, seed=s.seed, progress=False, frame=frame, **kw)
         prims, norm = result.primitives.detach(), samples.normalisation
         rendering = render(prims, frame.camera, frame.height, frame.width, normalisation=norm)
-        metrics = evaluate(frame, rendering, prims, norm, oa_resolution=self.oa_resolution)
-        metrics["seconds"] = time.perf_counter() - t0
-        view = FitResultView(s, prims, norm, rendering, metrics, metrics["seconds"])
+        metrics = evaluate(frame, rendering)  # the image metrics; `complete` adds the rest
+        metrics["face_label_bound"] = max_face_labels(s.faces, s.k_total - s.k_neg, s.k_neg)
+        view = FitResultView(s, prims, norm, rendering, metrics, 0.0)
         view.png = figure_png(result_figure(frame, view))
+        view.seconds = metrics["seconds"] = time.perf_counter() - t0
         self.cache[s] = view
         while len(self.cache) > self.max_cache:
             self.cache.popitem(last=False)
+        return view
+
+    def complete(self, view: FitResultView) -> FitResultView:
+        """Add the metrics that need the primitives (`csglab.metrics.evaluate` with them: AUC, OA
+        distances, Neg_per_pos) to ``view``, once; returns it."""
+        if not view.complete:
+            t0 = time.perf_counter()
+            frame = self.frame(view.setting.frame)
+            full = evaluate(frame, view.rendering, view.primitives, view.normalisation,
+                            oa_resolution=self.oa_resolution)
+            view.metrics = {**full, "seconds": view.seconds, "seconds_metrics": time.perf_counter() - t0}
+            view.complete = True
         return view
 
     def warm_up(self) -> None:
@@ -459,8 +480,10 @@ def playground_app(playground: Playground | None = None, export_dir: str | Path 
     def show(view: FitResultView) -> None:
         shown["view"] = view
         c["result"].value = view.png
-        c["metrics"].value = metrics_html(view.metrics)
+        c["metrics"].value = metrics_html(view.metrics, pending=not view.complete)
         c["export"].disabled = False
+        if not view.complete:
+            c["metrics"].value = metrics_html(pg.complete(view).metrics)
         if show_3d:
             c["view3d"].value = pg.view3d_png(view)
 

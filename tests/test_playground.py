@@ -123,6 +123,10 @@ def test_fit_is_cached_and_drawn(pg):
     assert pg.cached(Setting("room_000", 4, 1, 6, 10, 1)) is None  # another seed is another fit
     fig = result_figure(pg.frame("room_000"), view)
     assert len(fig.axes) == 5 and "(4, 1)" in fig._suptitle.get_text()
+    assert not view.complete and view.metrics["auc_10"] is None
+    assert view.metrics["face_label_bound"] == 6 * 3 * 2
+    assert "…" in metrics_html(view.metrics, pending=True)
+    assert pg.complete(view) is view and view.complete and 0 <= view.metrics["auc_10"] <= 1
     html = metrics_html(view.metrics)
     assert "AbsRel" in html and f"{view.metrics['absrel']:.4f}" in html and "—" not in html.split("SegAcc")[0]
 
@@ -151,6 +155,7 @@ def test_app_shows_messages_not_tracebacks(pg, tmp_path):
     c["k_total"].value, c["k_neg"].value, c["steps"].value = 4, 1, 20
     c["fit"].click()
     assert "fitted" in c["status"].value and c["result"].value[:4] == b"\x89PNG"
+    assert "AUC@10" in c["metrics"].value and "…" not in c["metrics"].value  # completed after the result
     shown = c["result"].value
     c["k_neg"].value = 4  # K− ≥ K_total: a message, Fit disabled
     assert "must be smaller than K_total" in c["status"].value and c["fit"].disabled
