@@ -42,9 +42,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from csglab.csg import occupancy
 from csglab.data import RGBDFrame
-from csglab.primitives import Primitives, default_mode
+from csglab.primitives import Primitives, default_mode, halfspaces, indicator, lse
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -205,24 +204,48 @@ def make_starts(frame: RGBDFrame, samples: Samples, configs: Sequence[Config] = 
     return out
 
 
-def misclassified(prims: Primitives, samples: Samples, chunk: int = 32_768) -> float | np.ndarray:
+def _min_phi(h: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
+    """min_k Φ_k for halfspaces ``h`` (N, K, f) of one set with sharpness ``delta`` (K,), exactly,
+    evaluating the log-sum-exp only where it can matter: Φ_k ≥ m_k = max_i h_{k,i}, so with
+    k₀ = argmin_k m_k no k with m_k ≥ Φ_k₀ can be smaller."""
+    m = h.amax(-1)
+    k0 = m.argmin(-1)
+    rows = torch.arange(len(h), device=h.device)
+    phi = lse(h[rows, k0], delta[k0], m[rows, k0])
+    cand = m < phi[:, None]
+    cand[rows, k0] = False
+    n_idx, k_idx = cand.nonzero(as_tuple=True)
+    if len(n_idx):
+        phi = phi.scatter_reduce(0, n_idx, lse(h[n_idx, k_idx], delta[k_idx], m[n_idx, k_idx]), "amin")
+    return phi
+
+
+def misclassified(prims: Primitives, samples: Samples, chunk: int = 65_536) -> float | np.ndarray:
     """S→R's score: the fraction of ``samples`` whose occupancy O(x) = relu(O⁺ − O⁻) is on the wrong
     side of ½, mean_x [(O(x) ≥ ½) ≠ (y(x) ≥ ½)] (paper Sec. Choosing the Number of Primitives; Table
-    timing_breakdown's "Loss"). A float, or a (B,) array for primitives with batch shape (B,)."""
+    timing_breakdown's "Loss"). O± = max_k C_k = C(min_k Φ_k) (C is decreasing in Φ), so only each
+    set's smallest Φ is needed (`_min_phi`); equal to `csglab.csg.occupancy`'s up to float rounding.
+    A float, or a (B,) array for primitives with batch shape (B,)."""
     if len(samples.points) == 0:
         raise ValueError("samples are empty")
     if len(prims.batch_shape) > 1:
         raise ValueError(f"misclassified takes one batch dimension, got {prims.batch_shape}")
-    p = prims.detach()
-    wrong = torch.zeros(prims.batch_shape, dtype=torch.float64)
+    sets = prims.detach().unbind() if prims.batch_shape else [prims.detach()]
+    out = []
     with torch.no_grad():
-        for i in range(0, len(samples.points), chunk):
-            pts = samples.points[i:i + chunk].to(p.device, p.center.dtype)
-            occ = occupancy(p, pts) >= 0.5
-            lab = samples.labels[i:i + chunk].to(p.device) >= 0.5
-            wrong += (occ != lab).sum(-1).cpu().double()
-    frac = (wrong / len(samples.points)).numpy()
-    return float(frac) if not prims.batch_shape else frac
+        for p in sets:
+            wrong = 0
+            kp = p.k_pos
+            for i in range(0, len(samples.points), chunk):
+                pts = samples.points[i:i + chunk].to(p.device, p.center.dtype)
+                h = halfspaces(p, pts)
+                occ = indicator(_min_phi(h[:, :kp], p.sharpness[:kp]))
+                if p.k_neg:
+                    occ = torch.relu(occ - indicator(_min_phi(h[:, kp:], p.sharpness[kp:])))
+                lab = samples.labels[i:i + chunk].to(p.device) >= 0.5
+                wrong += int(((occ >= 0.5) != lab).sum())
+            out.append(wrong / len(samples.points))
+    return out[0] if not prims.batch_shape else np.asarray(out)
 
 
 def polish_grouped(starts: Sequence[Primitives], samples: Sequence[Samples], steps: int = 200,

@@ -77,6 +77,17 @@ def test_misclassified_counts_wrong_side_of_one_half():
     np.testing.assert_allclose(misclassified(both, right), [0.0, 0.5])
 
 
+def test_misclassified_equals_dense_occupancy(frames):
+    from csglab.csg import occupancy
+
+    s = make_samples(frames[0], n_free=5000, seed=0)
+    for seed, (k, n) in enumerate([(12, 0), (24, 8), (36, 12)]):
+        p = random_start(k, n, seed=seed, samples=s)
+        p = polish(p, s, steps=5, seed=seed, progress=False).primitives
+        dense = float(((occupancy(p, s.points) >= 0.5) != (s.labels >= 0.5)).double().mean())
+        assert abs(misclassified(p, s, chunk=777) - dense) <= 2 / len(s)  # a boundary sample may round
+
+
 @pytest.fixture(scope="module")
 def frames():
     return [load_sample(n).resized(48, 64) for n in ("room_000", "room_001")]
