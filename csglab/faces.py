@@ -257,7 +257,8 @@ def optimum(table: pd.DataFrame) -> pd.DataFrame:
 def compare_faces(table: pd.DataFrame, a: int = 6, b: int = 12) -> pd.DataFrame:
     """``a``- against ``b``-face fits at equal (K_total, K−) on the frames both have: mean AbsRel,
     SegAcc and labels of each and the differences b − a (paper: 12 faces better on LAION, R→S AbsRel
-    0.0178 vs 0.0193). One row per (k_total, k_neg), plus one per k_total over its K− (k_neg = −1)."""
+    0.0178 vs 0.0193). One row per (k_total, k_neg), plus one per k_total over its K− (k_neg = −1);
+    ``pairs`` counts the (frame, K−) fits averaged."""
     _need(table, ("faces", "absrel", "seg_acc", "n_face_labels"))
     import pandas as pd
 
@@ -272,7 +273,7 @@ def compare_faces(table: pd.DataFrame, a: int = 6, b: int = 12) -> pd.DataFrame:
     out = pd.concat([per, over], ignore_index=True)
     for c in cols:
         out[f"d_{c}"] = out[f"{c}_{b}"] - out[f"{c}_{a}"]
-    out["frames"] = [int(((pair.k_total == k) & ((pair.k_neg == n) | (n < 0))).sum())
+    out["pairs"] = [int(((pair.k_total == k) & ((pair.k_neg == n) | (n < 0))).sum())
                      for k, n in zip(out.k_total, out.k_neg, strict=True)]
     return out.sort_values(["k_total", "k_neg"]).reset_index(drop=True)
 
@@ -305,7 +306,7 @@ def model_figure(k_total: int = 24, k_neg: int = 8) -> Figure:
     return fig
 
 
-def model_app():
+def model_app() -> Any:
     """Sliders for K_total (4–48) and K− driving `model_figure`."""
     import ipywidgets as widgets
 
@@ -435,7 +436,7 @@ def fit_figure(study: FaceStudy, k_total: int, k_neg: int, faces: int = 6, frame
     return fig
 
 
-def fit_app(study: FaceStudy, frame_index: int = 0):
+def fit_app(study: FaceStudy, frame_index: int = 0) -> Any:
     """Sliders for K_total, K− and faces over the fits of ``study`` (no fitting: each move redraws
     `fit_figure`), and a frame picker."""
     import ipywidgets as widgets
