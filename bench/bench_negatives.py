@@ -101,11 +101,14 @@ def main(argv: list[str] | None = None) -> int:
         for line in log.read_text().splitlines():
             r = json.loads(line)
             done[_key(r)] = r
-    # controls first, then one reading after another (in --readings order) over all frames
     runs_of = [(k, kn, "control") for k, kn in CONTROLS]
     runs_of += [(k, kn, reading) for reading in readings for k, kn in NEG_CONFIGS]
-    jobs = [(name, k, kn, reading, seed, args.steps, size, args.n_free)
-            for k, kn, reading in runs_of for name, seeds in frames for seed in seeds]
+    if args.stage == "screen":  # controls first, then one reading after another over all frames
+        jobs = [(name, k, kn, reading, seed, args.steps, size, args.n_free)
+                for k, kn, reading in runs_of for name, seeds in frames for seed in seeds]
+    else:  # frame by frame (seed 0 first), so that what has finished is complete and paired
+        jobs = [(name, k, kn, reading, seed, args.steps, size, args.n_free)
+                for seed in range(3) for name, seeds in frames if seed in seeds for k, kn, reading in runs_of]
     todo = [] if args.summary_only else [j for j in jobs if tuple(j[:7]) not in done]
     print(f"bench_negatives: {len(todo)} of {len(jobs)} runs to do", file=sys.stderr)
     with mp.get_context("spawn").Pool(min(args.jobs, max(1, len(todo)))) as pool:

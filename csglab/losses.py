@@ -9,12 +9,27 @@ With O(x) = relu(O+(x) − O−(x)), O± = max_k C_k over the positive / negativ
     guidance      mean_k mean_{x ∈ top-G_k} relu(Φ_k(x))²        (G = 20 nearest guide samples) w 0.01
     localisation  mean_k min_{x guide} ‖c_k − x‖²                (each centre near a guide sample) w 1
     manhattan     mean_{k, i} (1 − max_j n_{k,i,j}²)             (faces axis-aligned; off)     w 0
+    hidden        mean_{x ∈ bbx} O+(x)² [y = 0, O−(x) > ½]        (the kit's; off)              w 0
 
 The auxiliary terms (overlap … manhattan) are computed for the positive set and for the negative
-set separately and added (paper: "re-using … the auxiliary losses for both O+ and O−"). A set's
-*guide* samples are the ones it must cover: the occupied samples (y = 1) for the positives, the free
-ones (y = 0) for the negatives (a negative exists to carve free space; this reading is the kit's).
-top-G_k are the G guide samples with the smallest Φ_k (CvxNet's guidance loss).
+set separately and added (paper: "re-using … the auxiliary losses for both O+ and O−"; the paper says
+no more, so how they apply to negatives is a reading, measured side by side by `csglab.negatives`
+and bench/bench_negatives.py). A set's *guide* samples are the ones it must cover: the occupied
+samples (y = 1) for the positives; for the negatives ``LossWeights.neg_guide`` chooses the free
+samples (y = 0, "free"), the occupied ones ("occupied", the literal re-use) or — the default — the
+free samples the positives cover (y = 0 and O+ > ½, "false_positive", recomputed every step without
+gradient): where carving removes error. top-G_k are the G guide samples with the smallest Φ_k
+(CvxNet's guidance loss; ``guidance_form="cvxnet"`` takes its code's (1 − C_k)² instead of relu(Φ_k)²).
+
+**Where the default departs from the paper, and why.** Read jointly, the sample loss gives a
+positive no gradient where a negative covers it (O = relu(O+ − O−) = 0 whatever O+ is): from a
+random start, positives grow into free space under negatives for free and the negatives get locked
+in place hiding it, so fits with negatives measured worse than fits without them. The default
+``split = 1`` keeps the loss *value* but gives the positives the gradient of their own error
+(O+ − y)², as if there were no negatives, and the negatives the joint one (`carved`): positives
+cannot hide overgrowth, negatives carve what the positives must over-cover. ``split = 0`` is the
+paper's joint gradient; ``hidden`` (a term: free space under a negative, y = 0 and O− > ½, costs the
+positives O+²) and ``carve = "product"`` (O = O+·(1 − O−) during descent) are the other levers.
 
 **How it is computed (exactly, not approximately).** Every term's gradient reaches few
 (point, primitive) pairs: a max passes gradient only to its arg-max, relu(Σ C − τ) is zero where
@@ -68,11 +83,11 @@ class LossWeights:
     guidance_k: int = 20
     sigma: float = SIGMA
     # how the terms apply to negatives (module docstring; csglab.negatives measures the readings)
-    neg_guide: str = "free"
+    neg_guide: str = "false_positive"
     guidance_form: str = "phi"
     carve: str = "relu"
     hidden: float = 0.0
-    split: float = 0.0
+    split: float = 1.0
 
     def __post_init__(self) -> None:
         if not (isinstance(self.split, (int, float)) and 0.0 <= self.split <= 1.0):

@@ -43,25 +43,32 @@ class Reading:
     note: str = ""
 
 
+def _joint(**options) -> LossWeights:
+    """The paper's joint loss (no split, no hidden term) with R0's free-sample guides, then ``options``."""
+    return LossWeights(**{"split": 0.0, "neg_guide": "free", **options})
+
+
 READINGS: dict[str, Reading] = {
-    "R0": Reading(LossWeights(), note="negatives guided by free samples (the kit's first reading)"),
-    "R1": Reading(LossWeights(neg_guide="occupied", tau=2.0), note="literal re-use: occupied guides, tau 2"),
-    "R2": Reading(LossWeights(neg_guide="false_positive"), note="guides: free samples the positives cover"),
-    "H": Reading(LossWeights(hidden=0.5), note="hidden free space costs the positives 0.5"),
-    "H+R2": Reading(LossWeights(hidden=0.5, neg_guide="false_positive"), note="hidden 0.5 + R2"),
-    "H1+R2": Reading(LossWeights(hidden=1.0, neg_guide="false_positive"), note="hidden 1 + R2"),
-    "H.25+R2": Reading(LossWeights(hidden=0.25, neg_guide="false_positive"), note="hidden 0.25 + R2"),
-    "S1+R2": Reading(LossWeights(split=1.0, neg_guide="false_positive"),
-                     note="split 1 (positives fit as if alone) + R2"),
-    "S.5+R2": Reading(LossWeights(split=0.5, neg_guide="false_positive"), note="split 0.5 + R2"),
-    "S1": Reading(LossWeights(split=1.0), note="split 1, R0 guides"),
-    "H+R2+occ": Reading(LossWeights(hidden=0.5, neg_guide="false_positive"), neg_centers="occupied",
+    "R0": Reading(_joint(), note="negatives guided by free samples (the kit's first reading)"),
+    "R1": Reading(_joint(neg_guide="occupied", tau=2.0), note="literal re-use: occupied guides, tau 2"),
+    "R2": Reading(_joint(neg_guide="false_positive"), note="guides: free samples the positives cover"),
+    "H": Reading(_joint(hidden=0.5), note="hidden free space costs the positives 0.5"),
+    "H+R2": Reading(_joint(hidden=0.5, neg_guide="false_positive"), note="hidden 0.5 + R2"),
+    "H1+R2": Reading(_joint(hidden=1.0, neg_guide="false_positive"), note="hidden 1 + R2"),
+    "H.25+R2": Reading(_joint(hidden=0.25, neg_guide="false_positive"), note="hidden 0.25 + R2"),
+    "S1+R2": Reading(_joint(split=1.0, neg_guide="false_positive"),
+                     note="split 1 (positives fit as if alone) + R2: the kit's default"),
+    "S.5+R2": Reading(_joint(split=0.5, neg_guide="false_positive"), note="split 0.5 + R2"),
+    "S1": Reading(_joint(split=1.0), note="split 1, R0 guides"),
+    "H+R2+occ": Reading(_joint(hidden=0.5, neg_guide="false_positive"), neg_centers="occupied",
                         note="hidden 0.5 + R2, negatives start on occupied samples"),
-    "product": Reading(LossWeights(carve="product"), note="O = O+ (1 - O-) during descent"),
-    "occ_start": Reading(LossWeights(), neg_centers="occupied", note="negatives start on occupied samples"),
-    "tau2": Reading(LossWeights(tau=2.0), note="CvxNet's overlap threshold alone"),
-    "cvxnet_guidance": Reading(LossWeights(guidance_form="cvxnet"), note="CvxNet's (1 - C)^2 guidance alone"),
+    "product": Reading(_joint(carve="product"), note="O = O+ (1 - O-) during descent"),
+    "occ_start": Reading(_joint(), neg_centers="occupied", note="negatives start on occupied samples"),
+    "tau2": Reading(_joint(tau=2.0), note="CvxNet's overlap threshold alone"),
+    "cvxnet_guidance": Reading(_joint(guidance_form="cvxnet"), note="CvxNet's (1 - C)^2 guidance alone"),
 }
+DEFAULT = "S1+R2"
+"""The reading `LossWeights()` is (checked by the tests)."""
 
 
 def carved_share(prims: Primitives, samples, limit: int = 200_000) -> float:
@@ -165,3 +172,23 @@ def comparison_figure(summary: dict, readings: list[str] | None = None, title: s
     if title:
         fig.suptitle(title)
     return fig
+
+
+def removal_figure(frame, samples, fits: dict[str, Primitives]):
+    """For each named fit: its rendered depth, and the depth with its negatives removed (what the
+    positives alone cover), titled with AbsRel — where Δ_remove comes from."""
+    from csglab.metrics import absrel
+    from csglab.render import render
+    from csglab.viz import depth_image, image_grid
+
+    d = frame.depth[frame.valid]
+    lo, hi = float(d.min()), float(d.max())
+    images, titles = [depth_image(frame.depth, lo, hi)], ["GT depth"]
+    for name, prims in fits.items():
+        for label, p in (("", prims), (" − negatives", prims.positives if prims.k_neg else None)):
+            if p is None:
+                continue
+            rd = render(p, frame.camera, frame.height, frame.width, samples.normalisation)
+            images.append(depth_image(rd.depth, lo, hi))
+            titles.append(f"{name}{label}: AbsRel {absrel(frame, rd):.4f}")
+    return image_grid(images, titles, ncols=min(len(images), 5), panel=(3.2, 2.6))

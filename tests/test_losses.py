@@ -154,3 +154,31 @@ def test_bad_inputs():
         LossWeights(tau=-1.0)
     with pytest.raises(ValueError, match="backend"):
         loss_terms(p, x, y, kind, backend="gpu")
+
+
+def test_default_reading_is_the_one_measured_as_default():
+    """`LossWeights()` is the reading `csglab.negatives.DEFAULT` names (the split with R2's guides),
+    and the readings that claim the paper's joint gradient have split 0."""
+    from csglab.negatives import DEFAULT, READINGS
+
+    assert READINGS[DEFAULT].weights == LossWeights()
+    assert LossWeights().split == 1.0 and LossWeights().neg_guide == "false_positive"
+    assert READINGS["R0"].weights.split == 0.0 and READINGS["R0"].weights.neg_guide == "free"
+
+
+def test_split_one_makes_the_positives_follow_the_positives_only_fit():
+    """With split = 1 the positives' gradient ignores the negatives: a (K, K−) polish moves its positives
+    exactly as the (K − K−, 0) polish does, whatever the negatives do."""
+    from csglab.fit import polish, random_start
+    from csglab.sampling import Samples
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(4000, 3, generator=g) - 0.5
+    s = Samples.from_points(x, (x.abs() < 0.3).all(1) & ~((x[:, 0] > 0) & (x[:, 1] > 0)))
+    both = polish(random_start(5, 2, 6, seed=1, samples=s), s, steps=30, progress=False).primitives
+    alone = polish(random_start(3, 0, 6, seed=1, samples=s), s, steps=30, progress=False).primitives
+    assert torch.allclose(both.positives.center, alone.center, atol=1e-5)
+    assert torch.allclose(both.positives.offsets, alone.offsets, atol=1e-5)
+    joint = polish(random_start(5, 2, 6, seed=1, samples=s), s, steps=30, progress=False,
+                   weights=LossWeights(split=0.0)).primitives
+    assert not torch.allclose(joint.positives.center, alone.center, atol=1e-4)
