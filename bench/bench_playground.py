@@ -56,7 +56,7 @@ def main() -> None:
         t0 = time.perf_counter()
         c["fit"].click()
         done_s.append(time.perf_counter() - t0)
-        assert "fitted" in c["status"].value, c["status"].value
+        assert "done:" in c["status"].value, c["status"].value
         fit_s.append(marks["shown"] - t0)
         complete_s.append(marks["complete"] - t0)
         work_s.append(pg.cached(app.setting()).metrics["seconds"])

@@ -524,8 +524,11 @@ def playground_app(playground: Playground | None = None, export_dir: str | Path 
         try:
             view = pg.fit(s, progress)
             c["progress"].value = s.steps
-            message(f"fitted {s.label} in {view.seconds:.1f} s", "ok")
+            message(f"fitted {s.label} in {view.seconds:.1f} s; 3-D metrics and view …", "ok")
+            t0 = time.perf_counter()
             show(view)
+            message(f"done: {s.label}, fitted in {view.seconds:.1f} s, 3-D metrics and view "
+                    f"{time.perf_counter() - t0:.1f} s more", "ok")
         except ValueError as e:  # e.g. a degenerate fit: say so, keep the app alive
             message(f"the fit failed: {e}", "error")
         finally:

@@ -114,7 +114,7 @@ def test_playground_in_chromium(voila_url, tmp_path):
                 page.wait_for_function("t => (document.querySelector('.csglab-status') || {}).innerText"
                                        "?.includes(t)", arg=text, timeout=PAGE_TIMEOUT_MS)
 
-            wait_status("fitted")
+            wait_status("done:")
             assert "(12, 4)" in status.inner_text()
             result = page.locator("img.csglab-result")
             before = _png(result.screenshot())
@@ -127,9 +127,9 @@ def test_playground_in_chromium(voila_url, tmp_path):
             assert "(12, 2)" in status.inner_text()
             page.locator("button.csglab-fit").click()
             page.wait_for_function("() => { const s = document.querySelector('.csglab-status'); return s && "
-                                   "s.innerText.includes('fitted') && s.innerText.includes('(12, 2)'); }",
+                                   "s.innerText.includes('done:') && s.innerText.includes('(12, 2)'); }",
                                    timeout=PAGE_TIMEOUT_MS)
-            page.wait_for_timeout(500)  # the image message follows the status one
+            page.wait_for_timeout(500)  # let the last widget messages land
             after = _png(result.screenshot())
             shot = tmp_path / "playground.png"
             page.screenshot(path=str(shot), full_page=True)

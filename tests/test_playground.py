@@ -154,7 +154,7 @@ def test_app_shows_messages_not_tracebacks(pg, tmp_path):
     c = app.controls
     c["k_total"].value, c["k_neg"].value, c["steps"].value = 4, 1, 20
     c["fit"].click()
-    assert "fitted" in c["status"].value and c["result"].value[:4] == b"\x89PNG"
+    assert "done:" in c["status"].value and c["result"].value[:4] == b"\x89PNG"
     assert "AUC@10" in c["metrics"].value and "…" not in c["metrics"].value  # completed after the result
     shown = c["result"].value
     c["k_neg"].value = 4  # K− ≥ K_total: a message, Fit disabled
