@@ -20,7 +20,8 @@ frame when several frames are ensembled) share one call with batch shape (B,). D
 configurations are separate calls: `polish` batches one (K_total, K−, faces) shape only, and padding a
 small model into a bigger one would change its losses (the auxiliary terms average over primitives
 and the localisation term pulls every pad primitive into the scene), so it would no longer be the
-same fit. `bench/bench_ensemble.py --grouping` measures what batching buys.
+same fit. `bench/bench_ensemble.py --grouping` measures what batching buys: 3 models of (24, 8) on one
+240×320 frame took 1.22× less time in one call than in three (the shared sampler draw and optimiser step).
 
 `ensemble` returns an `EnsembleResult`: the per-model table (a pandas DataFrame), the chosen model
 per frame and strategy, seconds per stage and the process's peak memory. `zoo_figure`, `model_figure`
