@@ -23,11 +23,12 @@ lab: $(STAMP)
 	$(BIN)/jupyter lab --notebook-dir=notebooks $(ROOT_FLAG) $(JUPYTER_ARGS)
 
 # the playground as a web app (Voilà, no code shown): make demo DEMO_PORT=8900 DEMO_IP=0.0.0.0
+# (passive OpenMP waits: on a busy CPU spinning threads made a fit ~20x slower)
 DEMO_PORT ?= 8866
 DEMO_IP ?= localhost
 demo: $(STAMP)
 	@echo "csglab playground: http://$(DEMO_IP):$(DEMO_PORT)/  (Ctrl-C stops it)"
-	$(BIN)/voila demo/playground.ipynb --no-browser --port=$(DEMO_PORT) --Voila.ip=$(DEMO_IP) \
+	OMP_WAIT_POLICY=$${OMP_WAIT_POLICY:-PASSIVE} $(BIN)/voila demo/playground.ipynb --no-browser --port=$(DEMO_PORT) --Voila.ip=$(DEMO_IP) \
 		--Voila.port_retries=0
 
 # Khronos glTF validator (npm) for tests/test_glb.py, into the venv; needs Node.js and npm
