@@ -95,5 +95,5 @@ def compare(prims: Primitives, points: Tensor, labels: Tensor, kind: Tensor,
         out[name] = {k: float(v.detach()) for k, v in t.items()}
         grads.append(raw.grad)
     return {"terms": {k: (out["dense"][k], out["fast"][k]) for k in out["dense"]},
-            "value_diff": max(abs(a - b) for a, b in zip(out["dense"].values(), out["fast"].values())),
+            "value_diff": max(abs(out["dense"][k] - out["fast"][k]) for k in out["dense"]),
             "grad_diff": float((grads[0] - grads[1]).abs().max()), "grad_scale": float(grads[0].abs().max())}
