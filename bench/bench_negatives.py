@@ -117,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
             with log.open("a") as f:
                 f.write(json.dumps(rec) + "\n")
             print(f"{rec['frame']} {rec['reading']} ({rec['k_total']},{rec['k_neg']}) s{rec['seed']}: "
-                  f"AbsRel {rec['absrel']:.4f} Δ_remove {rec.get('delta_remove', 0):+.4f}", file=sys.stderr)
+                  f"AbsRel {rec['absrel']:.4f} Δ_remove {rec['delta_remove'] or 0:+.4f}", file=sys.stderr)
     wanted = {tuple(j[:7]) for j in jobs}
     runs = [r for key, r in done.items() if key in wanted]
     out = {"bench": "negatives", "stage": args.stage, "steps": args.steps, "size": list(size),
