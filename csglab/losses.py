@@ -66,11 +66,16 @@ CARVES = ("relu", "product")
 
 @dataclass(frozen=True)
 class LossWeights:
-    """Weights of the loss terms (CvxNet's code, paper Sec. Losses) and their few constants.
+    """Weights of the loss terms (CvxNet's code, paper Sec. Losses), their few constants, and how the
+    terms apply to negatives.
 
     ``manhattan`` is off by default (the paper: helps NYUv2, hurts in-the-wild images).
-    ``tau`` is the overlap threshold τ, ``guidance_k`` the G of the guidance loss, ``sigma`` the
-    indicator slope σ of C = sigmoid(−σΦ)."""
+    ``tau`` is the overlap threshold τ (CvxNet's code: 2), ``guidance_k`` the G of the guidance loss,
+    ``sigma`` the indicator slope σ of C = sigmoid(−σΦ). For negatives (module docstring):
+    ``neg_guide`` their guide samples (`NEG_GUIDES`), ``guidance_form`` (`GUIDANCE_FORMS`), ``carve``
+    the O used during descent (`CARVES`), ``hidden`` the weight of the hidden term, ``split`` ∈ [0, 1]
+    the share of the positives' sample-loss gradient that ignores the negatives (0: the paper's joint
+    gradient; the default 1)."""
 
     sample: float = 1.0  # the paper's terms, CvxNet's weights
     surface: float = 0.1
