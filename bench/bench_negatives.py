@@ -36,7 +36,6 @@ from csglab.negatives import READINGS, fit_and_measure, summarise
 
 OBJECTS = ["box_with_hole", "cube_minus_cube", "donut", "table"]
 NEG_CONFIGS = [(12, 4), (24, 8)]
-CONTROLS = [(8, 0), (12, 0), (16, 0), (24, 0)]
 
 
 def _frame(name: str, size: tuple[int, int]):
@@ -74,6 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--frames", default=None, help="comma-separated frame names (override the stage's)")
     ap.add_argument("--log", type=Path, default=None)
+    ap.add_argument("--controls", default="8:0,12:0,16:0,24:0", help="the (K, 0) controls, K:0 comma-separated")
     ap.add_argument("--summary-only", action="store_true",
                     help="summarise the log's finished runs, run nothing")
     args = ap.parse_args(argv)
@@ -101,7 +101,8 @@ def main(argv: list[str] | None = None) -> int:
         for line in log.read_text().splitlines():
             r = json.loads(line)
             done[_key(r)] = r
-    runs_of = [(k, kn, "control") for k, kn in CONTROLS]
+    controls = [tuple(int(v) for v in c.split(":")) for c in args.controls.split(",") if c]
+    runs_of = [(k, kn, "control") for k, kn in controls]
     runs_of += [(k, kn, reading) for reading in readings for k, kn in NEG_CONFIGS]
     if args.stage == "screen":  # controls first, then one reading after another over all frames
         jobs = [(name, k, kn, reading, seed, args.steps, size, args.n_free)
