@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--frames", default=None, help="comma-separated frame names (override the stage's)")
     ap.add_argument("--log", type=Path, default=None)
-    ap.add_argument("--controls", default="8:0,12:0,16:0,24:0", help="the (K, 0) controls, K:0 comma-separated")
+    ap.add_argument("--controls", default="8:0,12:0,16:0,24:0", help="the (K, 0) controls, comma-separated")
     ap.add_argument("--summary-only", action="store_true",
                     help="summarise the log's finished runs, run nothing")
     args = ap.parse_args(argv)
