@@ -1,7 +1,7 @@
 """csglab.fit: schedule, determinism, batching, errors, descent lowers the loss."""
 
+import dataclasses
 import math
-from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -10,19 +10,13 @@ import torch
 from csglab import _cscan
 from csglab.fit import EpochSampler, check_frame, lr_at, polish, random_start
 from csglab.primitives import Primitives
-
-
-@dataclass
-class _S:  # the parts of Samples that polish reads
-    points: torch.Tensor
-    labels: torch.Tensor
-    kind: torch.Tensor
+from csglab.sampling import Samples
 
 
 def _ball(n=4000, seed=0):
     g = torch.Generator().manual_seed(seed)
     x = torch.rand(n, 3, generator=g) - 0.5
-    return _S(x, (x.norm(dim=1) < 0.3).float(), torch.full((n,), 2))
+    return Samples.from_points(x, x.norm(dim=1) < 0.3)
 
 
 def test_schedule_values():
@@ -79,7 +73,7 @@ def test_errors():
     for steps in (0, -3):
         with pytest.raises(ValueError, match="steps"):
             polish(p, s, steps=steps)
-    bad = _S(s.points, s.labels.clone(), s.kind.clone())
+    bad = dataclasses.replace(s, labels=s.labels.clone(), kind=s.kind.clone())
     bad.kind[:10] = 0
     bad.labels[:10] = math.nan  # NaN labels on surface samples only
     with pytest.raises(ValueError, match=r"'surface'.*step 0"):
@@ -91,13 +85,13 @@ def test_errors():
 def test_check_frame():
     from csglab.data import Camera
 
-    @dataclass
+    @dataclasses.dataclass
     class F:
         camera: Camera
         height: int
         width: int
 
-    @dataclass
+    @dataclasses.dataclass
     class S2:
         camera: Camera
         frame_shape: tuple
