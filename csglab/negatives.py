@@ -143,8 +143,8 @@ def summarise(runs: list[dict]) -> dict:
 
 def comparison_figure(summary: dict, readings: list[str] | None = None, title: str = ""):
     """Bars of mean AbsRel per reading at each configuration with negatives, beside the (K, 0) and
-    (K − K−, 0) controls (dashed lines), and the share of fits whose negatives carve usefully
-    (delta_remove > 0). ``summary``: a `summarise` result."""
+    (K − K−, 0) controls (dashed and dotted lines), and the mean delta_remove (large: the positives
+    lean on the negatives to hide overgrowth). ``summary``: a `summarise` result."""
     from csglab.viz import Figure
 
     rows = list(summary.values())
@@ -164,10 +164,10 @@ def comparison_figure(summary: dict, readings: list[str] | None = None, title: s
         ax.legend(fontsize=8)
     ax = axes[-1]
     for i, (k, kn) in enumerate(configs):
-        vals = [summary.get(f"{n} ({k},{kn})", {}).get("share_delta_remove_pos", np.nan) for n in names]
+        vals = [summary.get(f"{n} ({k},{kn})", {}).get("delta_remove", np.nan) for n in names]
         ax.bar(np.arange(len(names)) + 0.4 * i, vals, width=0.4, label=f"({k}, {kn})")
     ax.set_xticks(np.arange(len(names)) + 0.2, names, rotation=60, fontsize=8)
-    ax.set(title="fits whose negatives carve (Δ_remove > 0)", ylim=(0, 1))
+    ax.set(title="mean Δ_remove (AbsRel without − with negatives)", ylabel="Δ_remove")
     ax.legend(fontsize=8)
     if title:
         fig.suptitle(title)
