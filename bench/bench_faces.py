@@ -17,8 +17,8 @@ Prints one JSON object over the frames that have every configuration: labels ≤
 mean label count per configuration and whether it rises with K− at each K_total, the AbsRel- and
 SegAcc-optimal K−/K_total per K_total beside the paper's 1/3, and 6 vs 12 faces at equal (K_total, K−).
 The paper's protocol for a random start is 1000 steps (about 25 s a fit here, 4 h for the 648 fits); the
-defaults, 100 steps and 50000 free-space samples (about 5 s a fit on the shared 2-core machine), are what
-fits it in about an hour.
+defaults, 100 steps and 50000 free-space samples, ran the 648 fits in 30 minutes (2.8 s a fit) on the shared
+2-core machine, `--jobs 1`.
 """
 
 from __future__ import annotations
@@ -119,6 +119,13 @@ def _report(args: argparse.Namespace, configs: list[Config], seconds: float) -> 
                                                                          method="spearman")), 3)}
     out["labels_rise_with_k_neg"] = rising
     out["optimum"] = json.loads(faces.optimum(t).to_json(orient="records"))
+    wins = {}
+    for k in sorted(t[t.faces == 6].k_total.unique()):
+        a = t[(t.faces == 6) & (t.k_total == k)].pivot(index="frame", columns="k_neg", values="absrel")
+        third = int(round(k / 3 / 4)) * 4  # the grid point nearest K_total/3
+        if third in a and third != 0:
+            wins[f"{k}:{third} beats {k}:0"] = round(float((a[third] < a[0]).mean()), 3)
+    out["share_of_frames_third_beats_positives_only"] = wins
     if (t.faces == 12).any():
         cmp = faces.compare_faces(t)
         out["faces_6_vs_12"] = json.loads(cmp[cmp.k_neg == -1].round(5).to_json(orient="records"))
