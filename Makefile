@@ -8,7 +8,10 @@ JUPYTER_ARGS ?=
 ROOT_FLAG := $(if $(filter 0,$(shell id -u)),--allow-root,)
 # Headless rendering for pyvista / VTK (EGL, no display), quick sizes for the notebook tests.
 # FULL_ENV: the same without CSGLAB_QUICK, for the notebooks at their full classroom setting.
-FULL_ENV := VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow PYVISTA_OFF_SCREEN=true MPLBACKEND=Agg PYTHONHASHSEED=0
+# OMP_WAIT_POLICY=PASSIVE: OpenMP threads sleep instead of spinning while they wait, which keeps the C kernel
+# and torch from slowing each other down many-fold on a busy CPU (measured: a playground fit 66 s -> 3 s).
+FULL_ENV := VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow PYVISTA_OFF_SCREEN=true MPLBACKEND=Agg PYTHONHASHSEED=0 \
+	OMP_WAIT_POLICY=PASSIVE
 TEST_ENV := CSGLAB_QUICK=1 $(FULL_ENV)
 
 .PHONY: lab test test-full unit notebooks lint bench clean zoo demo gltf-validator
