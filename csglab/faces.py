@@ -338,36 +338,40 @@ def _panels(s: pd.DataFrame, faces: int, height: float = 3.0):
 def labels_figure(table: pd.DataFrame, faces: int = 6) -> Figure:
     """Measured distinct labels (each frame, and their mean) against the bound f·K+·(1 + K−), log scale,
     one panel per K_total."""
-    s = summary(table)
-    fig, axes = _panels(s, faces)
     t = table[table.faces == faces]
-    for ax, g, k in _by_k(axes, s, faces):
+
+    def draw(ax, g, k):
         tk = t[t.k_total == k]
         ax.plot(tk.k_neg, tk.n_face_labels, ".", color="C0", alpha=0.35, label="each frame")
         ax.plot(g.k_neg, g.n_face_labels, "o-", color="C0", label="mean measured")
         ax.plot(g.k_neg, g.face_label_bound, "s--", color="C3", label="bound f·K+·(1+K−)")
         ax.set_yscale("log")
-        ax.set_xlabel("K−")
-        ax.set_title(f"K_total = {k}, {faces} faces", fontsize=9)
-    axes[0].set_ylabel("distinct face labels")
-    axes[0].legend(fontsize=7)
-    return fig
+
+    return _per_k_figure(table, faces, "distinct face labels", draw)
 
 
 def interactions_figure(table: pd.DataFrame, faces: int = 6) -> Figure:
     """Measured PP and PN pairs (means over frames) against the model's C(K+, 2) and K+·K−, one panel per
     K_total."""
-    s = summary(table)
-    fig, axes = _panels(s, faces)
-    for ax, g, k in _by_k(axes, s, faces):
+    def draw(ax, g, k):
         ax.plot(g.k_neg, g.pp, "o-", color="C0", label="PP measured")
         ax.plot(g.k_neg, g.pp_model, "o:", color="C0", alpha=0.6, label="PP model C(K+,2)")
         ax.plot(g.k_neg, g.pn, "s-", color="C1", label="PN measured")
         ax.plot(g.k_neg, g.pn_model, "s:", color="C1", alpha=0.6, label="PN model K+·K−")
         ax.axvline(balanced_k_neg(k), color="gray", ls="--", lw=1)
+
+    return _per_k_figure(table, faces, "interacting pairs", draw)
+
+
+def _per_k_figure(table: pd.DataFrame, faces: int, ylabel: str, draw) -> Figure:
+    """One panel per K_total of the sweep's mean rows ``g`` (`summary`), each drawn by ``draw(ax, g, k)``."""
+    s = summary(table)
+    fig, axes = _panels(s, faces)
+    for ax, g, k in _by_k(axes, s, faces):
+        draw(ax, g, k)
         ax.set_xlabel("K−")
         ax.set_title(f"K_total = {k}, {faces} faces", fontsize=9)
-    axes[0].set_ylabel("interacting pairs")
+    axes[0].set_ylabel(ylabel)
     axes[0].legend(fontsize=7)
     return fig
 
