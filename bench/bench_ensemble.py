@@ -20,17 +20,19 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import time
 
-import torch
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch / the kernel start OpenMP: spinning waits
+import torch  # noqa: E402  (slow every fit many-fold on a busy shared CPU; the Makefile sets the same)
 
-from csglab import _cscan
-from csglab.data import load_sample
-from csglab.ensemble import ensemble, parse_configs, peak_rss_mb, polish_grouped
-from csglab.fit import random_start
-from csglab.sampling import make_samples
+from csglab import _cscan  # noqa: E402
+from csglab.data import load_sample  # noqa: E402
+from csglab.ensemble import ensemble, parse_configs, peak_rss_mb, polish_grouped  # noqa: E402
+from csglab.fit import random_start  # noqa: E402
+from csglab.sampling import make_samples  # noqa: E402
 
 
 def _grouping(frame, steps: int, config=(24, 8)) -> dict:
@@ -114,6 +116,7 @@ def main() -> None:
         "benchmark": f"ensemble R→S and S→R, {len(configs)} models, {args.steps} steps",
         "frame": f"{args.sample} {frame.height}x{frame.width}", "runs": args.runs,
         "threads": torch.get_num_threads(), "c_kernel": _cscan.load() is not None,
+        "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY"),
         "seconds_stages_median": med,
         "r2s_seconds_median": round(statistics.median(float(r.choice("r2s").seconds) for _, r in runs), 2),
         "s2r_seconds_median": round(statistics.median(float(r.choice("s2r").seconds) for _, r in runs), 2),
