@@ -367,7 +367,7 @@ def run_ensemble(args: argparse.Namespace) -> int:
 
 
 def _add_train_zoo_parser(sub: Any) -> None:
-    """``csglab train-zoo``: one network per configuration into a zoo folder (`csglab.ensemble.train_zoo`)."""
+    """``csglab train-zoo``: one network per configuration into a zoo folder (`csglab.train.train_zoo`)."""
     p = sub.add_parser(
         "train-zoo", help="train the zoo's networks (one per configuration) for `ensemble --zoo`",
         description="Train one network start per (K_total, K−) configuration into DIR/k{K}_n{N}_f{F}/ "
@@ -393,9 +393,8 @@ def _add_train_zoo_parser(sub: Any) -> None:
 
 
 def run_train_zoo(args: argparse.Namespace) -> int:
-    """``csglab train-zoo``: `csglab.ensemble.train_zoo`, then one line per model."""
-    from csglab.ensemble import train_zoo
-    from csglab.train import TrainConfig
+    """``csglab train-zoo``: `csglab.train.train_zoo`, then one line per model."""
+    from csglab.train import TrainConfig, train_zoo
 
     if args.threads is not None:
         torch.set_num_threads(args.threads)

@@ -6,8 +6,8 @@ The paper trains one network per configuration, K_total ∈ {12, 24, 36} and K�
 *that* image:
 
 * **S→R** (select, then refine): score every network prediction P_m by the fraction of misclassified
-  samples, e_m = mean_x [ (O_m(x) ≥ ½) ≠ y(x) ] over all samples x with labels y (`misclassified`; no
-  render needed), polish only m* = argmin_m e_m.
+  samples, e_m = mean_x [ (O_m(x) ≥ ½) ≠ y(x) ] over all samples x with labels y
+  (`csglab.metrics.misclassified`; no render needed), polish only m* = argmin_m e_m.
 * **R→S** (refine, then select): polish every prediction, render each, keep m* = argmin_m AbsRel_m
   (AbsRel = mean over valid pixels of |d̂ − d| / d).
 
@@ -44,7 +44,8 @@ import numpy as np
 import torch
 
 from csglab.data import RGBDFrame
-from csglab.primitives import Primitives, default_mode, halfspaces, indicator, lse
+from csglab.metrics import misclassified
+from csglab.primitives import Primitives, default_mode
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -54,9 +55,8 @@ if TYPE_CHECKING:
     from csglab.sampling import Samples
 
 __all__ = ["Config", "PAPER_ZOO", "POSITIVE_ZOO", "STRATEGIES", "parse_configs", "format_configs",
-           "check_zoo", "checkpoint_path", "Start", "make_starts", "misclassified", "polish_grouped",
-           "EnsembleResult", "ensemble", "train_zoo", "zoo_figure", "model_figure", "choice_histogram",
-           "zoo_browser"]
+           "check_zoo", "checkpoint_path", "Start", "make_starts", "polish_grouped", "EnsembleResult",
+           "ensemble", "zoo_figure", "model_figure", "choice_histogram", "zoo_browser"]
 
 STRATEGIES = ("r2s", "s2r", "both")
 """``r2s``: refine then select (AbsRel); ``s2r``: select (misclassified fraction) then refine; both."""
@@ -203,50 +203,6 @@ def make_starts(frame: RGBDFrame, samples: Samples, configs: Sequence[Config] = 
             prims = random_start(c.k_total, c.k_neg, c.faces, seed=seed, samples=samples)
             out.append(Start(c, prims, "random", None, time.perf_counter() - t))
     return out
-
-
-def _min_phi(h: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
-    """min_k Φ_k for halfspaces ``h`` (N, K, f) of one set with sharpness ``delta`` (K,), exactly,
-    evaluating the log-sum-exp only where it can matter: Φ_k ≥ m_k = max_i h_{k,i}, so with
-    k₀ = argmin_k m_k no k with m_k ≥ Φ_k₀ can be smaller."""
-    m = h.amax(-1)
-    k0 = m.argmin(-1)
-    rows = torch.arange(len(h), device=h.device)
-    phi = lse(h[rows, k0], delta[k0], m[rows, k0])
-    cand = m < phi[:, None]
-    cand[rows, k0] = False
-    n_idx, k_idx = cand.nonzero(as_tuple=True)
-    if len(n_idx):
-        phi = phi.scatter_reduce(0, n_idx, lse(h[n_idx, k_idx], delta[k_idx], m[n_idx, k_idx]), "amin")
-    return phi
-
-
-def misclassified(prims: Primitives, samples: Samples, chunk: int = 65_536) -> float | np.ndarray:
-    """S→R's score: the fraction of ``samples`` whose occupancy O(x) = relu(O⁺ − O⁻) is on the wrong
-    side of ½, mean_x [(O(x) ≥ ½) ≠ (y(x) ≥ ½)] (paper Sec. Choosing the Number of Primitives; Table
-    timing_breakdown's "Loss"). O± = max_k C_k = C(min_k Φ_k) (C is decreasing in Φ), so only each
-    set's smallest Φ is needed (`_min_phi`); equal to `csglab.csg.occupancy`'s up to float rounding.
-    A float, or a (B,) array for primitives with batch shape (B,)."""
-    if len(samples.points) == 0:
-        raise ValueError("samples are empty")
-    if len(prims.batch_shape) > 1:
-        raise ValueError(f"misclassified takes one batch dimension, got {prims.batch_shape}")
-    sets = prims.detach().unbind() if prims.batch_shape else [prims.detach()]
-    out = []
-    with torch.no_grad():
-        for p in sets:
-            wrong = 0
-            kp = p.k_pos
-            for i in range(0, len(samples.points), chunk):
-                pts = samples.points[i:i + chunk].to(p.device, p.center.dtype)
-                h = halfspaces(p, pts)
-                occ = indicator(_min_phi(h[:, :kp], p.sharpness[:kp]))
-                if p.k_neg:
-                    occ = torch.relu(occ - indicator(_min_phi(h[:, kp:], p.sharpness[kp:])))
-                lab = samples.labels[i:i + chunk].to(p.device) >= 0.5
-                wrong += int(((occ >= 0.5) != lab).sum())
-            out.append(wrong / len(samples.points))
-    return out[0] if not prims.batch_shape else np.asarray(out)
 
 
 def polish_grouped(starts: Sequence[Primitives], samples: Sequence[Samples], steps: int = 200,
@@ -492,85 +448,6 @@ def ensemble(frames: RGBDFrame | Sequence[RGBDFrame], configs: Sequence[Config] 
     cuda = torch.cuda.max_memory_allocated(dev) / 2 ** 20 if dev.type == "cuda" else None
     return EnsembleResult(table, pd.DataFrame(choices), sec, peak_rss_mb(), zoo, names, result_prims,
                           renderings, [s.normalisation for s in samples], cuda)
-
-
-# ------------------------------------------------------------------------------------- training
-
-
-ZOO_INDEX = "zoo.json"
-DONE = "train.json"  # written when a configuration's training has finished
-
-
-def train_zoo(out_dir: str | os.PathLike, configs: Sequence[Config] = PAPER_ZOO, *,
-              steps: int | None = None, minutes_per_model: float | None = None, base: Any = None,
-              progress: bool = True, device: str | torch.device | None = None) -> dict[str, Any]:
-    """Train one network per configuration into ``out_dir/k{K}_n{N}_f{F}/`` (`checkpoint_path`), the
-    paper's independent networks (Sec. Implementation Details), with `csglab.train.train`.
-
-    ``base``: a `csglab.train.TrainConfig` giving everything but the counts (default: its defaults);
-    ``steps`` or ``minutes_per_model`` (a wall-time budget per model, over interruptions) override its
-    limits. A configuration whose folder holds ``train.json`` is done and skipped; one with a
-    checkpoint but no ``train.json`` was interrupted and is resumed where it stopped. The scene sets
-    are loaded once for the whole zoo. One progress bar counts models. Writes ``out_dir/zoo.json``
-    (per configuration: status, steps, minutes) atomically after each model and returns it."""
-    import json
-    from dataclasses import replace
-
-    from tqdm.auto import tqdm
-
-    from csglab.atomic import write_bytes
-    from csglab.net import load_checkpoint
-    from csglab.train import TrainConfig, load_scene_set, train
-
-    zoo = check_zoo(configs)
-    if steps is not None and minutes_per_model is not None:
-        raise ValueError("give steps or minutes_per_model, not both")
-    if minutes_per_model is not None and not minutes_per_model > 0:
-        raise ValueError(f"minutes_per_model must be > 0, got {minutes_per_model}")
-    base = TrainConfig() if base is None else base
-    if steps is not None:
-        base = replace(base, steps=steps, minutes=None)
-    if minutes_per_model is not None:
-        base = replace(base, steps=10 ** 9, minutes=float(minutes_per_model))
-    root = Path(out_dir)
-    if root.exists() and not root.is_dir():
-        raise ValueError(f"zoo directory {root} exists and is not a folder")
-    root.mkdir(parents=True, exist_ok=True)
-    index: dict[str, Any] = {"format": "csglab.zoo/1", "models": {}}
-    scenes = val = None
-    bar = tqdm(total=len(zoo), desc="zoo", disable=not progress)
-    try:
-        for c in zoo:
-            folder = checkpoint_path(root, c).parent
-            cfg = replace(base, k_total=c.k_total, k_neg=c.k_neg, faces=c.faces, mode=None)
-            if (folder / DONE).is_file():
-                summary = json.loads((folder / DONE).read_text())
-                index["models"][c.name] = {"status": "done before", **summary}
-            else:
-                resume = checkpoint_path(root, c).is_file()
-                if resume and cfg.minutes is not None:  # the budget spans interruptions
-                    _, ckpt = load_checkpoint(checkpoint_path(root, c), c.k_total, c.k_neg, c.faces)
-                    left = cfg.minutes - float(ckpt.get("seconds", 0.0)) / 60
-                    cfg = replace(cfg, minutes=max(left, 1e-3), steps=max(int(ckpt["step"]) + 1, cfg.steps))
-                if scenes is None:
-                    scenes = load_scene_set(cfg.scenes, cfg.size, "train", cfg.source, cfg.pool_surface,
-                                            cfg.pool_free, cfg.seed, cfg.epsilon, cfg.nyu_mat, cfg.nyu_splits,
-                                            progress=False)
-                    val = (load_scene_set(cfg.val_scenes, cfg.size, "val", cfg.source, cfg.pool_surface,
-                                          cfg.pool_free, cfg.seed, cfg.epsilon, cfg.nyu_mat, cfg.nyu_splits,
-                                          progress=False) if cfg.val_scenes else None)
-                bar.set_postfix(model=c.name, refresh=True)
-                r = train(cfg, folder, resume=resume, progress=False, device=device, scenes=scenes, val=val)
-                summary = {"steps": r.steps_done, "minutes": r.seconds / 60,
-                           "val_loss": r.history["val"][-1]["loss"] if r.history["val"] else None,
-                           "config": cfg.to_dict()}
-                write_bytes(folder / DONE, (json.dumps(summary, indent=2) + "\n").encode())
-                index["models"][c.name] = {"status": "resumed" if resume else "trained", **summary}
-            write_bytes(root / ZOO_INDEX, (json.dumps(index, indent=2) + "\n").encode())
-            bar.update(1)
-    finally:
-        bar.close()
-    return index
 
 
 # ------------------------------------------------------------------------------------- figures

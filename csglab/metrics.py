@@ -72,9 +72,9 @@ from skimage.measure import marching_cubes
 
 from csglab.csg import CSGEvaluator, max_face_labels
 from csglab.data import RGBDFrame
-from csglab.primitives import Primitives, face_bias
+from csglab.primitives import Primitives, face_bias, halfspaces, indicator, lse
 from csglab.render import Rendering, bounding_spheres, render
-from csglab.sampling import Normalisation, backproject, gt_normals
+from csglab.sampling import Normalisation, Samples, backproject, gt_normals
 
 __all__ = ["AUC_THRESHOLDS", "KEYS", "OA_MODES", "evaluate", "score", "aggregate", "absrel", "normal_angles",
            "oa_distances", "auc", "seg_acc", "neg_per_pos", "surface_mesh", "point_mesh_distance"]
@@ -467,3 +467,47 @@ def aggregate(distances: list[np.ndarray]) -> dict:
     return {**{key: auc(pooled, tau) for key, tau in AUC_THRESHOLDS.items()},
             "oa_mean": float(np.mean([d.mean() for d in frames])), "oa_median": float(np.median(pooled)),
             "n_frames": len(frames), "n_points": int(len(pooled))}
+
+
+def _min_phi(h: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
+    """min_k Φ_k for halfspaces ``h`` (N, K, f) of one set with sharpness ``delta`` (K,), exactly,
+    evaluating the log-sum-exp only where it can matter: Φ_k ≥ m_k = max_i h_{k,i}, so with
+    k₀ = argmin_k m_k no k with m_k ≥ Φ_k₀ can be smaller."""
+    m = h.amax(-1)
+    k0 = m.argmin(-1)
+    rows = torch.arange(len(h), device=h.device)
+    phi = lse(h[rows, k0], delta[k0], m[rows, k0])
+    cand = m < phi[:, None]
+    cand[rows, k0] = False
+    n_idx, k_idx = cand.nonzero(as_tuple=True)
+    if len(n_idx):
+        phi = phi.scatter_reduce(0, n_idx, lse(h[n_idx, k_idx], delta[k_idx], m[n_idx, k_idx]), "amin")
+    return phi
+
+
+def misclassified(prims: Primitives, samples: Samples, chunk: int = 65_536) -> float | np.ndarray:
+    """S→R's score: the fraction of ``samples`` whose occupancy O(x) = relu(O⁺ − O⁻) is on the wrong
+    side of ½, mean_x [(O(x) ≥ ½) ≠ (y(x) ≥ ½)] (paper Sec. Choosing the Number of Primitives; Table
+    timing_breakdown's "Loss"). O± = max_k C_k = C(min_k Φ_k) (C is decreasing in Φ), so only each
+    set's smallest Φ is needed (`_min_phi`); equal to `csglab.csg.occupancy`'s up to float rounding.
+    A float, or a (B,) array for primitives with batch shape (B,)."""
+    if len(samples.points) == 0:
+        raise ValueError("samples are empty")
+    if len(prims.batch_shape) > 1:
+        raise ValueError(f"misclassified takes one batch dimension, got {prims.batch_shape}")
+    sets = prims.detach().unbind() if prims.batch_shape else [prims.detach()]
+    out = []
+    with torch.no_grad():
+        for p in sets:
+            wrong = 0
+            kp = p.k_pos
+            for i in range(0, len(samples.points), chunk):
+                pts = samples.points[i:i + chunk].to(p.device, p.center.dtype)
+                h = halfspaces(p, pts)
+                occ = indicator(_min_phi(h[:, :kp], p.sharpness[:kp]))
+                if p.k_neg:
+                    occ = torch.relu(occ - indicator(_min_phi(h[:, kp:], p.sharpness[kp:])))
+                lab = samples.labels[i:i + chunk].to(p.device) >= 0.5
+                wrong += int(((occ >= 0.5) != lab).sum())
+            out.append(wrong / len(samples.points))
+    return out[0] if not prims.batch_shape else np.asarray(out)

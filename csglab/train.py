@@ -23,9 +23,10 @@ import hashlib
 import json
 import os
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -45,6 +46,9 @@ from csglab.net import (
 )
 from csglab.primitives import Primitives, default_mode
 from csglab.sampling import Samples, make_samples
+
+if TYPE_CHECKING:
+    from csglab.ensemble import Config
 
 __all__ = [
     "SceneSet",
@@ -447,3 +451,78 @@ def train(config: TrainConfig, out_dir: str | os.PathLike, *, force: bool = Fals
     model.eval()
     return TrainResult(model, path, history, config, step, time.perf_counter() - start,
                        images / t_run if t_run else 0.0)
+
+
+# ---- the zoo: one network per (K_total, K−) configuration (csglab.ensemble) ------------------
+
+ZOO_INDEX = "zoo.json"
+DONE = "train.json"  # written when a configuration's training has finished
+
+
+def train_zoo(out_dir: str | os.PathLike, configs: Sequence[Config] | None = None, *,
+              steps: int | None = None, minutes_per_model: float | None = None, base: Any = None,
+              progress: bool = True, device: str | torch.device | None = None) -> dict[str, Any]:
+    """Train one network per configuration into ``out_dir/k{K}_n{N}_f{F}/`` (`checkpoint_path`), the
+    paper's independent networks (Sec. Implementation Details), with `train`. ``configs``: the zoo
+    (default `csglab.ensemble.PAPER_ZOO`, the paper's 18).
+
+    ``base``: a `csglab.train.TrainConfig` giving everything but the counts (default: its defaults);
+    ``steps`` or ``minutes_per_model`` (a wall-time budget per model, over interruptions) override its
+    limits. A configuration whose folder holds ``train.json`` is done and skipped; one with a
+    checkpoint but no ``train.json`` was interrupted and is resumed where it stopped. The scene sets
+    are loaded once for the whole zoo. One progress bar counts models. Writes ``out_dir/zoo.json``
+    (per configuration: status, steps, minutes) atomically after each model and returns it."""
+    from tqdm.auto import tqdm
+
+    from csglab.atomic import write_bytes
+    from csglab.ensemble import PAPER_ZOO, check_zoo, checkpoint_path
+
+    zoo = check_zoo(PAPER_ZOO if configs is None else configs)
+    if steps is not None and minutes_per_model is not None:
+        raise ValueError("give steps or minutes_per_model, not both")
+    if minutes_per_model is not None and not minutes_per_model > 0:
+        raise ValueError(f"minutes_per_model must be > 0, got {minutes_per_model}")
+    base = TrainConfig() if base is None else base
+    if steps is not None:
+        base = replace(base, steps=steps, minutes=None)
+    if minutes_per_model is not None:
+        base = replace(base, steps=10 ** 9, minutes=float(minutes_per_model))
+    root = Path(out_dir)
+    if root.exists() and not root.is_dir():
+        raise ValueError(f"zoo directory {root} exists and is not a folder")
+    root.mkdir(parents=True, exist_ok=True)
+    index: dict[str, Any] = {"format": "csglab.zoo/1", "models": {}}
+    scenes = val = None
+    bar = tqdm(total=len(zoo), desc="zoo", disable=not progress)
+    try:
+        for c in zoo:
+            folder = checkpoint_path(root, c).parent
+            cfg = replace(base, k_total=c.k_total, k_neg=c.k_neg, faces=c.faces, mode=None)
+            if (folder / DONE).is_file():
+                summary = json.loads((folder / DONE).read_text())
+                index["models"][c.name] = {"status": "done before", **summary}
+            else:
+                resume = checkpoint_path(root, c).is_file()
+                if resume and cfg.minutes is not None:  # the budget spans interruptions
+                    _, ckpt = load_checkpoint(checkpoint_path(root, c), c.k_total, c.k_neg, c.faces)
+                    left = cfg.minutes - float(ckpt.get("seconds", 0.0)) / 60
+                    cfg = replace(cfg, minutes=max(left, 1e-3), steps=max(int(ckpt["step"]) + 1, cfg.steps))
+                if scenes is None:
+                    scenes = load_scene_set(cfg.scenes, cfg.size, "train", cfg.source, cfg.pool_surface,
+                                            cfg.pool_free, cfg.seed, cfg.epsilon, cfg.nyu_mat, cfg.nyu_splits,
+                                            progress=False)
+                    val = (load_scene_set(cfg.val_scenes, cfg.size, "val", cfg.source, cfg.pool_surface,
+                                          cfg.pool_free, cfg.seed, cfg.epsilon, cfg.nyu_mat, cfg.nyu_splits,
+                                          progress=False) if cfg.val_scenes else None)
+                bar.set_postfix(model=c.name, refresh=True)
+                r = train(cfg, folder, resume=resume, progress=False, device=device, scenes=scenes, val=val)
+                summary = {"steps": r.steps_done, "minutes": r.seconds / 60,
+                           "val_loss": r.history["val"][-1]["loss"] if r.history["val"] else None,
+                           "config": cfg.to_dict()}
+                write_bytes(folder / DONE, (json.dumps(summary, indent=2) + "\n").encode())
+                index["models"][c.name] = {"status": "resumed" if resume else "trained", **summary}
+            write_bytes(root / ZOO_INDEX, (json.dumps(index, indent=2) + "\n").encode())
+            bar.update(1)
+    finally:
+        bar.close()
+    return index

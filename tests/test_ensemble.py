@@ -19,7 +19,6 @@ from csglab.ensemble import (
     ensemble,
     format_configs,
     make_starts,
-    misclassified,
     model_figure,
     parse_configs,
     polish_grouped,
@@ -27,6 +26,7 @@ from csglab.ensemble import (
     zoo_figure,
 )
 from csglab.fit import polish, random_start
+from csglab.metrics import misclassified
 from csglab.primitives import Primitives
 from csglab.sampling import make_samples
 
@@ -266,8 +266,7 @@ def test_cli_ensemble_checkpoint_for_another_configuration(tmp_path, capsys):
 def test_train_zoo_skips_done_resumes_interrupted_and_feeds_ensemble(tmp_path, frames):
     import json
 
-    from csglab.ensemble import train_zoo
-    from csglab.train import TrainConfig
+    from csglab.train import TrainConfig, train_zoo
 
     base = TrainConfig(scenes=4, size=(48, 64), batch=2, val_scenes=0, checkpoint_every=1, template_steps=0)
     zoo = parse_configs("12:0,12:4")
