@@ -416,13 +416,12 @@ SWEEP_FILES = ("table.csv", "table.json", "labels.png", "interactions.png", "rat
 
 def _add_sweep_parser(sub: Any) -> None:
     """``csglab sweep``: one K− sweep at a fixed K_total on one frame (`csglab.faces`)."""
-    p = sub.add_parser(
-        "sweep", help="fit K− = 0, 4, …, K_total − 4 at one K_total; tabulate face counts, interactions",
-        description="Face-count study (paper supp. Face counts, Optimal Ratio of Negative Primitives): fit "
-                    "K− = 0, step, …, < K_total at one K_total by random start + polish, and write the "
-                    "table (table.csv, table.json: labels, the bound f·K+·(1+K−), measured and model PP / "
-                    "PN interactions, AbsRel, normals, SegAcc per K−) and figures (labels.png, "
-                    "interactions.png, ratio.png) to --out.")
+    about = ("Face-count study (paper supp. Face counts, Optimal Ratio of Negative Primitives): fit K− = 0, "
+             "step, …, < K_total at one K_total by random start + polish, and write the table (table.csv, "
+             "table.json: labels, the bound f·K+·(1+K−), measured and model PP / PN interactions, AbsRel, "
+             "normals, SegAcc per K−) and figures (labels.png, interactions.png, ratio.png) to --out.")
+    p = sub.add_parser("sweep", description=about,
+                       help="fit K− = 0, 4, …, K_total − 4 at one K_total; tabulate labels, interactions")
     _add_input_args(p)
     p.set_defaults(size=(120, 160))
     g = p.add_argument_group("sweep")
