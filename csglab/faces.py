@@ -38,9 +38,11 @@ ipywidgets apps around them.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -67,26 +69,8 @@ PAPER_RATIO = 1 / 3
 PAPER_EXAMPLES = {(12, 0): 12, (6, 6): 42}
 """(K+, K−) → the bound in units of f (paper supp. Sec. "Face counts": 12f and 42f)."""
 PAPER_TABLES: dict[str, dict[tuple[int, int], float]] = {
-    "nyu_full (AbsRel, 6 faces)": {
-        (12, 0): 0.0622, (12, 4): 0.0597, (12, 8): 0.064, (24, 0): 0.052, (24, 4): 0.0504, (24, 8): 0.0486,
-        (24, 12): 0.0514, (24, 16): 0.0506, (24, 20): 0.0508, (36, 0): 0.0484, (36, 4): 0.0467,
-        (36, 8): 0.0469, (36, 12): 0.0452, (36, 16): 0.0462, (36, 20): 0.0463, (36, 24): 0.0464,
-        (36, 28): 0.0466, (36, 32): 0.047},
-    "nyu_full (SegAcc, 6 faces)": {
-        (12, 0): 0.651, (12, 4): 0.68, (12, 8): 0.666, (24, 0): 0.7, (24, 4): 0.726, (24, 8): 0.742,
-        (24, 12): 0.724, (24, 16): 0.724, (24, 20): 0.709, (36, 0): 0.723, (36, 4): 0.752, (36, 8): 0.757,
-        (36, 12): 0.765, (36, 16): 0.756, (36, 20): 0.756, (36, 24): 0.748, (36, 28): 0.745, (36, 32): 0.735},
-    "laion_6_full (AbsRel, 6 faces)": {
-        (12, 0): 0.0297, (12, 4): 0.0295, (12, 8): 0.029, (24, 0): 0.0244, (24, 4): 0.0238, (24, 8): 0.0235,
-        (24, 12): 0.0242, (24, 16): 0.0235, (24, 20): 0.0242, (36, 0): 0.0225, (36, 4): 0.0223,
-        (36, 8): 0.0217, (36, 12): 0.0218, (36, 16): 0.0217, (36, 20): 0.0221, (36, 24): 0.0215,
-        (36, 28): 0.0236, (36, 32): 0.0243},
-    "laion_12_full (AbsRel, 12 faces)": {
-        (12, 0): 0.0265, (12, 4): 0.0253, (12, 8): 0.0252, (24, 0): 0.0223, (24, 4): 0.0215, (24, 8): 0.0216,
-        (24, 12): 0.0208, (24, 16): 0.021, (24, 20): 0.0222, (36, 0): 0.0203, (36, 4): 0.0199,
-        (36, 8): 0.0196, (36, 12): 0.0193, (36, 16): 0.0198, (36, 20): 0.0199, (36, 24): 0.0197,
-        (36, 28): 0.0198, (36, 32): 0.0201},
-}
+    name: {tuple(int(v) for v in key.split(":")): value for key, value in table.items()}
+    for name, table in json.loads(Path(__file__).with_name("paper_tables.json").read_text())["tables"].items()}
 """The paper's single-model rows, (K_total, K−) → value (supp. Tables nyu_full, laion_6_full,
 laion_12_full). Their pos+neg R→S ensembles: NYUv2 0.0417; LAION 6 faces 0.0193, 12 faces 0.0178."""
 
