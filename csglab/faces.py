@@ -68,9 +68,10 @@ PAPER_RATIO = 1 / 3
 """The paper's K−/K_total optimum (supp. "Optimal Ratio of Negative Primitives")."""
 PAPER_EXAMPLES = {(12, 0): 12, (6, 6): 42}
 """(K+, K−) → the bound in units of f (paper supp. Sec. "Face counts": 12f and 42f)."""
+_TABLES_FILE = Path(__file__).with_name("paper_tables.json")
 PAPER_TABLES: dict[str, dict[tuple[int, int], float]] = {
     name: {tuple(int(v) for v in key.split(":")): value for key, value in table.items()}
-    for name, table in json.loads(Path(__file__).with_name("paper_tables.json").read_text())["tables"].items()}
+    for name, table in json.loads(_TABLES_FILE.read_text())["tables"].items()}
 """The paper's single-model rows, (K_total, K−) → value (supp. Tables nyu_full, laion_6_full,
 laion_12_full). Their pos+neg R→S ensembles: NYUv2 0.0417; LAION 6 faces 0.0193, 12 faces 0.0178."""
 
