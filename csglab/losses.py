@@ -113,6 +113,13 @@ class LossWeights:
         return sum(getattr(self, t) * terms[t] for t in TERMS)
 
 
+JOINT = LossWeights(split=0.0, neg_guide="free")
+"""The paper's joint gradient (positives and negatives both get the gradient of (O − y)²) with the
+negatives guided by free samples: the kit's first reading. Right where the start is near the answer
+(notebook 03's exact two-primitive solids, where the positive must cover what the negative carves);
+from random starts it lets positives hide overgrowth under negatives, hence the split default."""
+
+
 @dataclass(frozen=True)
 class Scan:
     """What the no-grad scan keeps for one primitive set and N points (indices into the points).

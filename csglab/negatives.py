@@ -25,12 +25,12 @@ Neg_per_pos (`csglab.metrics.neg_per_pos`).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
 
-from csglab.losses import LossWeights
+from csglab.losses import JOINT, LossWeights
 from csglab.primitives import Primitives
 
 
@@ -44,8 +44,8 @@ class Reading:
 
 
 def _joint(**options) -> LossWeights:
-    """The paper's joint loss (no split, no hidden term) with R0's free-sample guides, then ``options``."""
-    return LossWeights(**{"split": 0.0, "neg_guide": "free", **options})
+    """`csglab.losses.JOINT` (the paper's joint gradient, free-sample guides), then ``options``."""
+    return replace(JOINT, **options)
 
 
 READINGS: dict[str, Reading] = {

@@ -21,7 +21,7 @@ from torch import Tensor
 
 from csglab.csg import occupancy, slice_field
 from csglab.fit import FitResult, polish, random_start
-from csglab.losses import LossWeights
+from csglab.losses import JOINT, LossWeights
 from csglab.primitives import Primitives
 from csglab.sampling import Samples
 
@@ -133,12 +133,14 @@ def mixed_start(target: Primitives, seed: int = 0, jitter: float = 0.08) -> Prim
 
 
 def fit_shape(target: Primitives, samples: Samples, k_pos: int, k_neg: int = 0, steps: int = 500,
-              seed: int = 0, progress: bool | None = None) -> FitResult:
+              seed: int = 0, progress: bool | None = None, weights: LossWeights = JOINT) -> FitResult:
     """Fit ``samples`` of ``target`` with k_pos positives and k_neg negatives by `polish` (sample
-    loss + the auxiliary losses). Mixed fits of a two-primitive target start from `mixed_start`,
-    others from `random_start` (centres on occupied samples, half-sizes 0.1–0.35)."""
+    loss + the auxiliary losses; by default the paper's joint gradient, `csglab.losses.JOINT`: the
+    positive must cover what the negative carves, which the random-start default's split forbids).
+    Mixed fits of a two-primitive target start from `mixed_start`, others from `random_start`
+    (centres on occupied samples, half-sizes 0.1–0.35)."""
     if k_neg and (k_pos, k_neg) == (target.k_pos, target.k_neg):
         start = mixed_start(target, seed)
     else:
         start = random_start(k_pos + k_neg, k_neg, 6, seed=seed, samples=samples, size=(0.1, 0.35))
-    return polish(start, samples, steps=steps, seed=seed, weights=LossWeights(), progress=progress)
+    return polish(start, samples, steps=steps, seed=seed, weights=weights, progress=progress)
