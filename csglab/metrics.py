@@ -72,7 +72,7 @@ from skimage.measure import marching_cubes
 
 from csglab.csg import CSGEvaluator, max_face_labels
 from csglab.data import RGBDFrame
-from csglab.primitives import Primitives, face_bias, halfspaces, indicator, lse
+from csglab.primitives import Primitives, face_bias, indicator, lse
 from csglab.render import Rendering, bounding_spheres, render
 from csglab.sampling import Normalisation, Samples, backproject, gt_normals
 
@@ -209,9 +209,8 @@ def _label_codes(triples: torch.Tensor | np.ndarray, faces: int, k_pos: int) -> 
 
 
 def _lse(h: np.ndarray, delta: np.ndarray) -> np.ndarray:
-    """Φ = LSE(δ·h)/δ over the last axis, max-shifted (h (m, f), δ (m,))."""
-    hm = h.max(-1)
-    return hm + np.log(np.exp(delta[:, None] * (h - hm[:, None])).sum(-1)) / delta
+    """`csglab.primitives.lse` on numpy arrays: Φ over the last axis (h (m, f), δ (m,))."""
+    return lse(torch.from_numpy(h), torch.from_numpy(delta)).numpy()
 
 
 def _primitive_crossings(p: Primitives, pn: np.ndarray, origin: np.ndarray, reach: np.ndarray | None = None,
@@ -469,27 +468,12 @@ def aggregate(distances: list[np.ndarray]) -> dict:
             "n_frames": len(frames), "n_points": int(len(pooled))}
 
 
-def _min_phi(h: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
-    """min_k Φ_k for halfspaces ``h`` (N, K, f) of one set with sharpness ``delta`` (K,), exactly,
-    evaluating the log-sum-exp only where it can matter: Φ_k ≥ m_k = max_i h_{k,i}, so with
-    k₀ = argmin_k m_k no k with m_k ≥ Φ_k₀ can be smaller."""
-    m = h.amax(-1)
-    k0 = m.argmin(-1)
-    rows = torch.arange(len(h), device=h.device)
-    phi = lse(h[rows, k0], delta[k0], m[rows, k0])
-    cand = m < phi[:, None]
-    cand[rows, k0] = False
-    n_idx, k_idx = cand.nonzero(as_tuple=True)
-    if len(n_idx):
-        phi = phi.scatter_reduce(0, n_idx, lse(h[n_idx, k_idx], delta[k_idx], m[n_idx, k_idx]), "amin")
-    return phi
-
-
 def misclassified(prims: Primitives, samples: Samples, chunk: int = 65_536) -> float | np.ndarray:
     """S→R's score: the fraction of ``samples`` whose occupancy O(x) = relu(O⁺ − O⁻) is on the wrong
     side of ½, mean_x [(O(x) ≥ ½) ≠ (y(x) ≥ ½)] (paper Sec. Choosing the Number of Primitives; Table
     timing_breakdown's "Loss"). O± = max_k C_k = C(min_k Φ_k) (C is decreasing in Φ), so only each
-    set's smallest Φ is needed (`_min_phi`); equal to `csglab.csg.occupancy`'s up to float rounding.
+    set's smallest Φ is needed (`csglab.csg.CSGEvaluator.phi_min`, pruned); equal to
+    `csglab.csg.occupancy`'s up to float rounding.
     A float, or a (B,) array for primitives with batch shape (B,)."""
     if len(samples.points) == 0:
         raise ValueError("samples are empty")
@@ -500,13 +484,13 @@ def misclassified(prims: Primitives, samples: Samples, chunk: int = 65_536) -> f
     with torch.no_grad():
         for p in sets:
             wrong = 0
-            kp = p.k_pos
+            ev = CSGEvaluator(p)
             for i in range(0, len(samples.points), chunk):
                 pts = samples.points[i:i + chunk].to(p.device, p.center.dtype)
-                h = halfspaces(p, pts)
-                occ = indicator(_min_phi(h[:, :kp], p.sharpness[:kp]))
+                phi_pos, _, phi_neg, _ = ev.phi_min(*ev.halfspaces(pts))
+                occ = indicator(phi_pos)
                 if p.k_neg:
-                    occ = torch.relu(occ - indicator(_min_phi(h[:, kp:], p.sharpness[kp:])))
+                    occ = torch.relu(occ - indicator(phi_neg))
                 lab = samples.labels[i:i + chunk].to(p.device) >= 0.5
                 wrong += int(((occ >= 0.5) != lab).sum())
             out.append(wrong / len(samples.points))
