@@ -292,12 +292,12 @@ def _set_terms(normals: Tensor, offsets: Tensor, center: Tensor, delta: Tensor, 
             return indicator(_phi(normals[arg], bias[arg], delta[arg], x), w.sigma)
 
         c_pos = winner_c(sc.arg_pos)
-        occ, hidden, err = c_pos, c_pos.sum() * 0, 0
+        occ, hidden, fix = c_pos, c_pos.sum() * 0, 0
         if k > k_pos:
             c_neg = winner_c(sc.arg_neg)
             hidden = (c_pos.square() * (free & (y <= 0.5) & (c_neg.detach() > 0.5))).sum() / n_free
-            occ, err = carved(c_pos, c_neg, y, w)
-        err = (occ - y).square() + err
+            occ, fix = carved(c_pos, c_neg, y, w)  # O, and the split's zero-valued correction
+        err = (occ - y).square() + fix
         terms = {"sample": _masked_mean(err, free), "surface": _masked_mean(err, ~free), "hidden": hidden}
 
     for lo, hi, sums in ((0, k_pos, sc.sum_pos), (k_pos, k, sc.sum_neg)):

@@ -14,7 +14,7 @@ import torch
 from torch import Tensor
 
 from csglab.fit import lr_at
-from csglab.losses import TERMS, LossWeights, carved
+from csglab.losses import TERMS, LossWeights, carved, loss_terms
 from csglab.primitives import Primitives, halfspaces, indicator, smooth_max
 from csglab.sampling import KIND_FREE
 
@@ -27,7 +27,7 @@ def reference_terms(prims: Primitives, points: Tensor, labels: Tensor, kind: Ten
     c = indicator(phi, w.sigma)
     kp = prims.k_pos
     occ_pos = c[:, :kp].amax(1)  # O+
-    occ = occ_pos
+    occ, split_fix = occ_pos, 0
     free = kind == KIND_FREE
     occupied = labels > 0.5
     terms = {t: c.sum() * 0 for t in TERMS}
@@ -36,7 +36,7 @@ def reference_terms(prims: Primitives, points: Tensor, labels: Tensor, kind: Ten
         occ, split_fix = carved(occ_pos, occ_neg, labels, w)  # O, and the split's correction
         hidden = free & ~occupied & (occ_neg.detach() > 0.5)  # free space a negative hides
         terms["hidden"] = (occ_pos.square() * hidden).sum() / free.sum().clamp(min=1)
-    err = (occ - labels).square() + (split_fix if prims.k_neg else 0)
+    err = (occ - labels).square() + split_fix
     terms["sample"] = err[free].mean() if free.any() else err.sum() * 0
     terms["surface"] = err[~free].mean() if (~free).any() else err.sum() * 0
     neg_guide = {"free": ~occupied, "occupied": occupied,
@@ -84,8 +84,6 @@ def compare(prims: Primitives, points: Tensor, labels: Tensor, kind: Tensor,
     """`reference_terms` beside the fast `csglab.losses.loss_terms` on the same inputs: each term's
     two values, and the largest absolute differences of the values and of the total's gradients with
     respect to the flat parameter vector (`Primitives.to_flat`), with the gradient's scale."""
-    from csglab.losses import loss_terms
-
     out, grads = {}, []
     for name, fn in (("dense", reference_terms), ("fast", loss_terms)):
         raw = prims.to_flat().detach().clone().requires_grad_(True)
