@@ -389,14 +389,14 @@ int csg_epoch(int64_t n, int64_t steps, double fraction, uint64_t seed, const fl
 _LIB: ctypes.CDLL | None | bool = False  # False: not tried yet
 
 
-def _build(out: Path) -> None:
+def _build(source: str, out: Path) -> None:
     cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         raise OSError("no C compiler")
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
-        src, obj, so = Path(tmp) / "scan.c", Path(tmp) / "scan.o", Path(tmp) / "scan.so"
-        src.write_text(SOURCE)
+        src, obj, so = Path(tmp) / "kernel.c", Path(tmp) / "kernel.o", Path(tmp) / "kernel.so"
+        src.write_text(source)
         # -ffast-math only when compiling (vectorised logf from glibc's libmvec; the source uses
         # FLT_MAX, never inf, and clamps exp's argument, so finite-math is safe); linking without it
         # keeps crtfastmath (which would flush denormals process-wide) out of the library.
@@ -408,32 +408,39 @@ def _build(out: Path) -> None:
         os.replace(so, out)  # atomic: concurrent builders never see a half-written library
 
 
-def load() -> ctypes.CDLL | None:
-    """The compiled kernel, building it on first use; None where that is impossible
-    (no compiler, a failed build, or ``CSGLAB_NO_CKERNEL=1``)."""
-    global _LIB
-    if _LIB is not False:
-        return _LIB  # type: ignore[return-value]
-    _LIB = None
+def compile_kernel(source: str, name: str, functions: tuple[str, ...]) -> ctypes.CDLL | None:
+    """Compile C ``source`` once (``cc -O3 -march=native -fopenmp``) into
+    ``csglab.data.cache_dir()/kernels/{name}_{hash}.so`` and load it, each of ``functions`` returning
+    int; None where that is impossible (no compiler, a failed build, or ``CSGLAB_NO_CKERNEL=1``).
+    Shared by every C kernel of the package (this scan, `csglab.render`'s tracer)."""
     if os.environ.get("CSGLAB_NO_CKERNEL") == "1":
         return None
     from csglab.data import cache_dir
 
-    tag = hashlib.sha1((SOURCE + os.uname().machine + os.uname().nodename).encode()).hexdigest()[:12]
-    path = cache_dir() / "kernels" / f"csg_scan_{tag}.so"
+    tag = hashlib.sha1((source + os.uname().machine + os.uname().nodename).encode()).hexdigest()[:12]
+    path = cache_dir() / "kernels" / f"{name}_{tag}.so"
     try:
         if not path.exists():
-            _build(path)
+            _build(source, path)
         lib = ctypes.CDLL(str(path))
-        lib.csg_scan.restype = ctypes.c_int
-        lib.csg_epoch.restype = ctypes.c_int
-        _LIB = lib
     except (OSError, subprocess.SubprocessError):
-        _LIB = None
+        return None
+    for fn in functions:
+        getattr(lib, fn).restype = ctypes.c_int
+    return lib
+
+
+def load() -> ctypes.CDLL | None:
+    """The compiled scan kernel, building it on first use; None where that is impossible
+    (no compiler, a failed build, or ``CSGLAB_NO_CKERNEL=1``)."""
+    global _LIB
+    if _LIB is False:
+        _LIB = compile_kernel(SOURCE, "csg_scan", ("csg_scan", "csg_epoch"))
     return _LIB  # type: ignore[return-value]
 
 
-def _ptr(t: torch.Tensor) -> ctypes.c_void_p:
+def ptr(t: torch.Tensor) -> ctypes.c_void_p:
+    """The address of a contiguous tensor's data, for a ctypes call (keep the tensor alive)."""
     return ctypes.c_void_p(t.data_ptr())
 
 
@@ -462,11 +469,11 @@ def scan(points: torch.Tensor, labels: torch.Tensor, free: torch.Tensor, normals
                top_idx=torch.empty(threads, k, g, **i32),
                loc_val=torch.empty(threads, k), loc_idx=torch.empty(threads, k, **i32),
                values=torch.empty(threads, 5, **f64), grads=torch.empty(threads, 4, r, **f64))
-    rc = lib.csg_scan(ctypes.c_int(n), *(_ptr(t) for t in c[:3]), ctypes.c_int(k), ctypes.c_int(f),
-                      ctypes.c_int(k_pos), *(_ptr(t) for t in c[3:]), ctypes.c_float(sigma), ctypes.c_int(g),
+    rc = lib.csg_scan(ctypes.c_int(n), *(ptr(t) for t in c[:3]), ctypes.c_int(k), ctypes.c_int(f),
+                      ctypes.c_int(k_pos), *(ptr(t) for t in c[3:]), ctypes.c_float(sigma), ctypes.c_int(g),
                       ctypes.c_float(tau), ctypes.c_int(neg_guide), ctypes.c_int(carve),
                       ctypes.c_float(split),
-                      ctypes.c_int(threads), *(_ptr(t) for t in out.values()))
+                      ctypes.c_int(threads), *(ptr(t) for t in out.values()))
     if rc == -1:
         raise ValueError(f"the C scan kernel supports at most 64 faces, got {f}")
     if rc != 0:
@@ -488,9 +495,9 @@ def epoch(points: torch.Tensor, labels: torch.Tensor, kind: torch.Tensor, steps:
     start = torch.empty(steps + 1, dtype=torch.int64)
     inputs = [t.contiguous() for t in (points, labels, kind)]  # alive until the call returns
     rc = lib.csg_epoch(ctypes.c_int64(points.shape[0]), ctypes.c_int64(steps), ctypes.c_double(fraction),
-                       ctypes.c_uint64(seed), *(_ptr(t) for t in inputs),
-                       _ptr(out["slot"]), _ptr(start), _ptr(out["points"]), _ptr(out["labels"]),
-                       _ptr(out["kind"]))
+                       ctypes.c_uint64(seed), *(ptr(t) for t in inputs),
+                       ptr(out["slot"]), ptr(start), ptr(out["points"]), ptr(out["labels"]),
+                       ptr(out["kind"]))
     if rc == -1:
         raise ValueError(f"csg_epoch: {steps} subsets of a fraction {fraction} do not fit")
     if rc != 0:
