@@ -15,22 +15,49 @@ command line is `csglab.cli`.
 Checkpoints (`csglab.net.save_checkpoint`) are written atomically every ``checkpoint_every`` steps
 and at the end, with the optimiser and random-generator state, so `train(..., resume=True)`
 continues a run bit-for-bit as if it had not stopped.
+
+Several processes (DistributedDataParallel). Under ``torchrun --nproc-per-node N`` (or any launcher
+that sets ``WORLD_SIZE``, ``RANK``, ``MASTER_ADDR`` / ``MASTER_PORT``), `distributed` opens the process
+group (gloo on CPU, nccl on CUDA, one GPU per ``LOCAL_RANK``) and `train` / `train_zoo` run
+data-parallel, unchanged otherwise: every rank draws the same global batch of ``batch`` scenes from the
+run's generator, with one view seed per image, and builds and runs only its contiguous share
+(``batch·r/N`` to ``batch·(r+1)/N``); DDP averages the gradients, each rank's loss being weighted by
+``N·share/batch`` so that the step is the one of the global batch's mean loss. Only rank 0 touches the
+run's folder: it reads the checkpoint to resume (and sends it to the other ranks), validates, writes
+checkpoints, ``train.json`` and ``zoo.json``, and decides when a time limit is spent; it loads the
+scene sets first, the other ranks then read them from the cache (on several machines share
+``CSGLAB_CACHE`` or fill it beforehand: ``python -m csglab.synth N``).
+
+BatchNorm: ResNet-18's BatchNorm2d normalises by the statistics of the batch it sees, so N ranks
+each normalising by their own share would train another network than one process on the whole batch
+(and rank 0's running statistics would be those of its share). Under DDP the encoder's BatchNorm2d
+layers become `GlobalBatchNorm2d`: the mean and variance of the *global* batch, summed over the ranks
+by a differentiable all-reduce (torch's SyncBatchNorm does the same on GPUs only; this one runs on gloo
+and nccl alike), so one DDP step equals one single-process step on the same global batch to float
+tolerance (tests/test_train.py checks it with 2 CPU processes). Eval-mode BatchNorm (the running
+statistics) would have made every rank agree too, but it trains another network than the
+single-process run; SyncBatchNorm-style statistics keep the one training. The returned model has plain
+BatchNorm2d again; checkpoints are the same either way.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 import torch
-from torch import Tensor
+import torch.distributed as dist
+from torch import Tensor, nn
+from torch.nn.parallel import DistributedDataParallel
 
 from csglab.atomic import atomic_path
 from csglab.augment import Crop, ScenePool, augment_frame, random_crop, scene_pool, view_samples
@@ -61,7 +88,11 @@ __all__ = [
     "validate",
     "template_start",
     "CHECKPOINT_NAME",
+    "distributed",
+    "GlobalBatchNorm2d",
 ]
+
+T = TypeVar("T")
 
 
 # ------------------------------------------------------------------------------ scene sets
@@ -172,6 +203,123 @@ def load_scene_set(n: int, size: tuple[int, int] = (120, 160), split: str = "tra
     return out
 
 
+# ------------------------------------------------------------------------------ several processes
+
+
+@contextmanager
+def distributed(device: str | torch.device | None = None) -> Iterator[tuple[int, int]]:
+    """The process group that torchrun's environment asks for: with ``WORLD_SIZE`` > 1 (and ``RANK``,
+    ``MASTER_ADDR``, ``MASTER_PORT``; ``LOCAL_RANK`` picks the GPU) it opens one, gloo on CPU or nccl on
+    CUDA (``device`` as `pick_device`), and closes it at the end. Yields (rank, world size): (0, 1)
+    outside torchrun. A group already open (the caller's) is used as it is and left open."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1 or dist.is_initialized():
+        yield _rank_world()
+        return
+    cuda = pick_device(device).type == "cuda"
+    if cuda:
+        torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
+    dist.init_process_group("nccl" if cuda else "gloo")
+    try:
+        yield _rank_world()
+    finally:
+        dist.destroy_process_group()
+
+
+def _rank_world() -> tuple[int, int]:
+    """(rank, world size) of the open process group, (0, 1) without one."""
+    if dist.is_available() and dist.is_initialized():
+        return dist.get_rank(), dist.get_world_size()
+    return 0, 1
+
+
+def _rank0_first(fn: Callable[[], T], share: bool) -> T:
+    """``fn()`` on rank 0; then its result is sent to every rank (``share``), or the other ranks call
+    ``fn()`` themselves, finding what rank 0 has just written (a cache). Without a process group:
+    ``fn()``. An exception on rank 0 is raised on every rank, so that none waits for a stopped peer."""
+    rank, world = _rank_world()
+    if world == 1:
+        return fn()
+    box: list[Any] = [None]
+    if rank == 0:
+        try:
+            value = fn()
+            box[0] = (None, value if share else None)
+        except Exception as e:  # re-raised below, on every rank
+            box[0] = (e, None)
+    dist.broadcast_object_list(box, src=0)
+    error, sent = box[0]
+    if error is not None:
+        raise error
+    if rank == 0:
+        return value
+    return sent if share else fn()
+
+
+def _sum_over_ranks(values: list[float], device: torch.device) -> list[float]:
+    """The sum over the ranks of each value (the values themselves without a process group)."""
+    if _rank_world()[1] == 1:
+        return values
+    t = torch.tensor(values, dtype=torch.float64, device=device)
+    dist.all_reduce(t)
+    return t.tolist()
+
+
+class _AllSum(torch.autograd.Function):
+    """Σ over the ranks of ``group``, differentiable: the gradient of a sum over the ranks is the sum
+    over the ranks of the gradients (each rank's loss depends on every rank's input through it)."""
+
+    @staticmethod
+    def forward(ctx: Any, x: Tensor, group: Any) -> Tensor:
+        ctx.group = group
+        out = x.clone()
+        dist.all_reduce(out, group=group)
+        return out
+
+    @staticmethod
+    def backward(ctx: Any, grad: Tensor) -> tuple[Tensor, None]:
+        out = grad.clone()
+        dist.all_reduce(out, group=ctx.group)
+        return out, None
+
+
+class GlobalBatchNorm2d(nn.BatchNorm2d):
+    """BatchNorm2d whose training statistics are the global batch's, over the ranks of ``group``:
+    μ = Σx / n and σ² = Σ(x − μ)² / n over all ranks' n pixels per channel (two all-reduces),
+    y = (x − μ) / √(σ² + ε) · γ + β, computed in float32 and returned in x's dtype; the running
+    statistics move as BatchNorm2d's do (by ``momentum``, with the unbiased σ²·n/(n − 1)). Eval mode:
+    BatchNorm2d. Same parameters and buffers as BatchNorm2d (`_global_batchnorm` swaps the class)."""
+
+    group: Any = None
+
+    def forward(self, x: Tensor) -> Tensor:
+        if not self.training:
+            return super().forward(x)
+        xf = x.float()
+        local = torch.cat((xf.sum((0, 2, 3)), xf.new_tensor([xf.numel() / xf.shape[1]])))
+        total = _AllSum.apply(local, self.group)
+        n = total[-1]
+        mean = total[:-1] / n
+        d = xf - mean[:, None, None]
+        var = _AllSum.apply((d * d).sum((0, 2, 3)), self.group) / n
+        y = d * (torch.rsqrt(var + self.eps) * self.weight)[:, None, None] + self.bias[:, None, None]
+        with torch.no_grad():
+            self.num_batches_tracked.add_(1)
+            m = 1.0 / float(self.num_batches_tracked) if self.momentum is None else self.momentum
+            self.running_mean.lerp_(mean, m)
+            self.running_var.lerp_(var * n / (n - 1), m)
+        return y.to(x.dtype)
+
+
+def _global_batchnorm(model: nn.Module, group: Any) -> None:
+    """In place: every BatchNorm2d of ``model`` normalises by the global batch of ``group`` (becomes a
+    `GlobalBatchNorm2d`, its parameters and buffers kept); ``group=None`` makes them BatchNorm2d again."""
+    for m in model.modules():
+        if isinstance(m, nn.BatchNorm2d):
+            m.__class__ = nn.BatchNorm2d if group is None else GlobalBatchNorm2d
+            m.group = group
+
+
 # ------------------------------------------------------------------------------ training
 
 
@@ -278,26 +426,31 @@ def _autocast(device: torch.device, enabled: bool) -> tuple[Any, bool]:
     return torch.autocast(device.type, dtype=torch.bfloat16, enabled=enabled), False
 
 
-def make_batch(scenes: SceneSet, index: list[int], generator: torch.Generator, config: TrainConfig,
-               augment: bool) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """(inputs (B, 4, H, W), points (B, N, 3), labels (B, N), kind (B, N)) for scenes ``index``."""
-    views = [scenes.view(i, generator, config.n_surface, config.n_free, augment, config.crop_scale,
-                         config.epsilon) for i in index]
+def make_batch(scenes: SceneSet, index: list[int], generator: torch.Generator | Sequence[torch.Generator],
+               config: TrainConfig, augment: bool) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """(inputs (B, 4, H, W), points (B, N, 3), labels (B, N), kind (B, N)) for scenes ``index``, their
+    views drawn from ``generator`` in turn or from one generator per scene."""
+    gens = [generator] * len(index) if isinstance(generator, torch.Generator) else list(generator)
+    if len(gens) != len(index):
+        raise ValueError(f"make_batch: {len(index)} scenes but {len(gens)} generators")
+    views = [scenes.view(i, g, config.n_surface, config.n_free, augment, config.crop_scale, config.epsilon)
+             for i, g in zip(index, gens, strict=True)]
     x = torch.stack([v[0] for v in views])
     return (x, torch.stack([v[1].points for v in views]), torch.stack([v[1].labels for v in views]),
             torch.stack([v[1].kind for v in views]))
 
 
-def batch_loss(model: PrimitiveNet, batch: tuple[Tensor, ...], device: torch.device, amp: bool,
-               weights: LossWeights | None = None) -> dict[str, Tensor]:
+def batch_loss(model: PrimitiveNet | DistributedDataParallel, batch: tuple[Tensor, ...], device: torch.device,
+               amp: bool, weights: LossWeights | None = None) -> dict[str, Tensor]:
     """The paper's losses (`csglab.losses.loss_terms`, the same as polishing) of the network's
     prediction on a batch, averaged over the images. The encoder runs under mixed precision, the
-    decoder, the decoding and the losses in float32."""
+    decoder, the decoding and the losses in float32. ``model`` may be DDP-wrapped."""
+    net = model.module if isinstance(model, DistributedDataParallel) else model
     x, points, labels, kind = (t.to(device) for t in batch)
     ctx, _ = _autocast(device, amp)
     with ctx:
         flat = model(x)
-    terms = loss_terms(model.decode(flat.float()), points, labels, kind, weights=weights)
+    terms = loss_terms(net.decode(flat.float()), points, labels, kind, weights=weights)
     return {k: v.mean() for k, v in terms.items()}
 
 
@@ -343,6 +496,33 @@ def template_start(scenes: SceneSet, config: TrainConfig) -> Primitives:
     return polish(start, pooled, steps=config.template_steps, seed=config.seed, progress=False).primitives
 
 
+def _scene_set(config: TrainConfig, split: str, progress: bool) -> SceneSet:
+    """``config``'s training (``split="train"``) or validation scenes (`load_scene_set`), rank 0 first:
+    it may generate them into the cache, which the other ranks then read."""
+    n = config.scenes if split == "train" else config.val_scenes
+    return _rank0_first(functools.partial(
+        load_scene_set, n, config.size, split, config.source, config.pool_surface, config.pool_free,
+        config.seed, config.epsilon, config.nyu_mat, config.nyu_splits,
+        progress=progress and _rank_world()[0] == 0), share=False)
+
+
+def _resume_point(path: Path, config: TrainConfig, force: bool, resume: bool) -> dict[str, Any] | None:
+    """The checkpoint payload that a run into ``path`` continues (None: a fresh run), or ValueError when
+    ``path`` exists without ``force`` / ``resume`` or was written for another data / model config."""
+    if path.exists() and not (force or resume):
+        raise ValueError(f"{path} already exists; pass force=True (CLI: --force) to overwrite it or "
+                         "resume=True (CLI: --resume) to continue it")
+    if not (resume and path.exists()):
+        return None
+    _, ckpt = load_checkpoint(path, config.k_total, config.k_neg, config.faces)
+    old = TrainConfig.from_dict(ckpt["config"])
+    diff = [k for k in TrainConfig._SAME_ON_RESUME if getattr(old, k) != getattr(config, k)]
+    if diff:
+        raise ValueError(f"cannot resume {path}: the config differs in {diff} "
+                         f"(checkpoint: {[getattr(old, k) for k in diff]})")
+    return ckpt
+
+
 def train(config: TrainConfig, out_dir: str | os.PathLike, *, force: bool = False, resume: bool = False,
           progress: bool = True, device: str | torch.device | None = None,
           scenes: SceneSet | None = None, val: SceneSet | None = None) -> TrainResult:
@@ -350,77 +530,83 @@ def train(config: TrainConfig, out_dir: str | os.PathLike, *, force: bool = Fals
 
     A fresh model first starts from `template_start` (``config.template_steps`` > 0; 0 keeps the
     random spread of `PrimitiveNet`). Each step draws ``batch`` scenes (uniformly, with the run's
-    generator), augments them (random crop of side scale ``crop_scale`` resized back, and a
-    left-right flip), builds their samples from the scene pools (`view_samples`) and takes one AdamW
-    step on the mean of the paper's losses (`batch_loss`). Every ``val_every`` steps the loss on the
-    held-out scenes (un-augmented, fixed samples) is recorded; every ``checkpoint_every`` steps and at
-    the end a checkpoint is written atomically. With ``config.minutes`` the run stops (and
-    checkpoints) once that wall time (the template's descent included) is spent.
+    generator) and one view seed per scene, augments them (random crop of side scale ``crop_scale``
+    resized back, and a left-right flip), builds their samples from the scene pools (`view_samples`)
+    and takes one AdamW step on the mean of the paper's losses (`batch_loss`). Every ``val_every``
+    steps the loss on the held-out scenes (un-augmented, fixed samples) is recorded; every
+    ``checkpoint_every`` steps and at the end a checkpoint is written atomically. With
+    ``config.minutes`` the run stops (and checkpoints) once that wall time (the template's descent
+    included) is spent.
 
     ``resume`` continues ``out_dir/checkpoint.pt`` (same data and model config; ``steps`` and
     ``minutes`` may change) exactly where it stopped; without ``resume`` or ``force`` an existing
     checkpoint is an error. Deterministic per ``config.seed`` (on one device and thread count).
-    ``scenes`` / ``val`` pass already loaded scene sets (otherwise `load_scene_set`)."""
+    ``scenes`` / ``val`` pass already loaded scene sets (otherwise `load_scene_set`).
+
+    In an open process group of N ranks (`distributed`, torchrun) it trains data-parallel (the
+    module docstring): each rank its share of the global batch (``batch`` ≥ N), global-batch
+    BatchNorm statistics, rank 0 alone reading and writing ``out_dir``; the same steps as one process
+    to float tolerance. Every rank returns once the last checkpoint is written."""
     from tqdm.auto import tqdm
 
-    out = Path(out_dir)
-    path = out / CHECKPOINT_NAME
-    if path.exists() and not (force or resume):
-        raise ValueError(f"{path} already exists; pass force=True (CLI: --force) to overwrite it or "
-                         "resume=True (CLI: --resume) to continue it")
+    path = Path(out_dir) / CHECKPOINT_NAME
+    rank, world = _rank_world()
+    if config.batch < world:
+        raise ValueError(f"batch {config.batch} is smaller than the {world} ranks: each needs an image")
     dev = pick_device(device)
+    ckpt = _rank0_first(functools.partial(_resume_point, path, config, force, resume), share=True)
+    model = PrimitiveNet(config.k_total, config.k_neg, config.faces, config.mode, seed=config.seed)
     gen = torch.Generator().manual_seed(config.seed + 1)
     history: dict[str, list[dict[str, float]]] = {"train": [], "val": []}
-    step, spent, ckpt = 0, 0.0, None
-    if resume and path.exists():
-        model, ckpt = load_checkpoint(path, config.k_total, config.k_neg, config.faces)
-        old = TrainConfig.from_dict(ckpt["config"])
-        diff = [k for k in TrainConfig._SAME_ON_RESUME if getattr(old, k) != getattr(config, k)]
-        if diff:
-            raise ValueError(f"cannot resume {path}: the config differs in {diff} "
-                             f"(checkpoint: {[getattr(old, k) for k in diff]})")
+    step, spent = 0, 0.0
+    if ckpt is not None:
+        model.load_state_dict(ckpt["state_dict"])
         gen.set_state(ckpt["generator"])
         step, history, spent = int(ckpt["step"]), ckpt["history"], float(ckpt.get("seconds", 0.0))
-    else:
-        model = PrimitiveNet(config.k_total, config.k_neg, config.faces, config.mode, seed=config.seed)
     model.to(dev).train()
+    scenes = _scene_set(config, "train", progress) if scenes is None else scenes
+    if val is None and config.val_scenes:
+        val = _scene_set(config, "val", progress)
+    start = time.perf_counter()  # the time limit counts the template's descent too
+    if ckpt is None and config.template_steps and rank == 0:  # DDP sends rank 0's weights to the others
+        model.set_start(template_start(scenes, config).to(dev))
+    group = None
+    runner: PrimitiveNet | DistributedDataParallel = model
+    if world > 1:
+        group = dist.new_group()
+        _global_batchnorm(model, group)
+        runner = DistributedDataParallel(model)
     opt = _optimizer(model, config)
     if ckpt is not None:
         opt.load_state_dict(ckpt["optimizer"])
-    if scenes is None:
-        scenes = load_scene_set(config.scenes, config.size, "train", config.source, config.pool_surface,
-                                config.pool_free, config.seed, config.epsilon, config.nyu_mat,
-                                config.nyu_splits, progress=progress)
-    if val is None and config.val_scenes:
-        val = load_scene_set(config.val_scenes, config.size, "val", config.source, config.pool_surface,
-                             config.pool_free, config.seed, config.epsilon, config.nyu_mat,
-                             config.nyu_splits, progress=progress)
-    start = time.perf_counter()  # the time limit counts the template's descent too
-    if ckpt is None and config.template_steps:
-        model.set_start(template_start(scenes, config).to(dev))
     val_gen = torch.Generator().manual_seed(config.seed + 2)
-    val_batches = [] if val is None else [
+    val_batches = [] if val is None or rank != 0 else [
         make_batch(val, list(range(i, min(i + config.batch, len(val)))), val_gen, config, augment=False)
         for i in range(0, len(val), config.batch)]
     _, fp16 = _autocast(dev, config.amp)
     scaler = torch.amp.GradScaler(dev.type, enabled=fp16)
+    lo, hi = config.batch * rank // world, config.batch * (rank + 1) // world
+    share = (hi - lo) / config.batch  # this rank's part of the global batch's mean loss
 
     def save() -> None:
-        save_checkpoint(path, model, config.to_dict(), force=True, optimizer=opt.state_dict(),
-                        generator=gen.get_state(), step=step, history=history, seconds=spent)
+        if rank == 0:
+            save_checkpoint(path, model, config.to_dict(), force=True, optimizer=opt.state_dict(),
+                            generator=gen.get_state(), step=step, history=history, seconds=spent)
 
     t_run, images = 0.0, 0
     # with a time limit the step count is only a cap: no total, so no bogus remaining-time estimate
     bar = tqdm(total=None if config.minutes is not None else config.steps, initial=step, desc="train",
-               disable=not progress)
+               disable=not progress or rank != 0)
     try:
         while step < config.steps:
             t0 = time.perf_counter()
             index = torch.randint(len(scenes), (config.batch,), generator=gen).tolist()
-            batch = make_batch(scenes, index, gen, config, augment=config.augment)
-            terms = batch_loss(model, batch, dev, config.amp)
-            loss = terms["total"]
-            value = float(loss.detach())
+            seeds = torch.randint(2 ** 62, (config.batch,), generator=gen).tolist()
+            views = [torch.Generator().manual_seed(s) for s in seeds[lo:hi]]
+            terms = batch_loss(runner, make_batch(scenes, index[lo:hi], views, config, config.augment), dev,
+                               config.amp)
+            loss = terms["total"] * (share * world)  # DDP averages over the ranks
+            (value,) = _sum_over_ranks([float(terms["total"].detach()) * share], dev)
             if not np.isfinite(value):
                 raise ValueError(f"train: the loss became NaN/inf at step {step}")
             opt.zero_grad(set_to_none=True)
@@ -434,7 +620,8 @@ def train(config: TrainConfig, out_dir: str | os.PathLike, *, force: bool = Fals
             history["train"].append({"step": step, "loss": value, "seconds": spent})
             bar.set_postfix(loss=f"{value:.4f}", refresh=False)
             bar.update(1)
-            out_of_time = config.minutes is not None and time.perf_counter() - start >= 60 * config.minutes
+            late = config.minutes is not None and time.perf_counter() - start >= 60 * config.minutes
+            out_of_time = _sum_over_ranks([float(late and rank == 0)], dev)[0] > 0  # rank 0's clock decides
             last = step == config.steps or out_of_time
             if val_batches and (step % config.val_every == 0 or last):
                 v = validate(model, val_batches, dev, config.amp)
@@ -448,6 +635,10 @@ def train(config: TrainConfig, out_dir: str | os.PathLike, *, force: bool = Fals
             save()
     finally:
         bar.close()
+    if group is not None:
+        dist.barrier()
+        dist.destroy_process_group(group)
+        _global_batchnorm(model, None)
     model.eval()
     return TrainResult(model, path, history, config, step, time.perf_counter() - start,
                        images / t_run if t_run else 0.0)
@@ -457,6 +648,28 @@ def train(config: TrainConfig, out_dir: str | os.PathLike, *, force: bool = Fals
 
 ZOO_INDEX = "zoo.json"
 DONE = "train.json"  # written when a configuration's training has finished
+
+
+def _zoo_plan(folder: Path, config: TrainConfig) -> tuple[dict[str, Any] | None, bool, TrainConfig]:
+    """What `train_zoo` does with one configuration's ``folder``: (its ``train.json`` summary when done,
+    else None; whether to resume its checkpoint; the config to train, whose ``minutes`` is what is left
+    of the budget after the interrupted run's training time)."""
+    if (folder / DONE).is_file():
+        return json.loads((folder / DONE).read_text()), False, config
+    ckpt_path = folder / CHECKPOINT_NAME
+    resume = ckpt_path.is_file()
+    if resume and config.minutes is not None:  # the budget spans interruptions
+        _, ckpt = load_checkpoint(ckpt_path, config.k_total, config.k_neg, config.faces)
+        left = config.minutes - float(ckpt.get("seconds", 0.0)) / 60
+        config = replace(config, minutes=max(left, 1e-3), steps=max(int(ckpt["step"]) + 1, config.steps))
+    return None, resume, config
+
+
+def _zoo_folder(root: Path) -> None:
+    """Create the zoo folder ``root`` (ValueError when it is a file)."""
+    if root.exists() and not root.is_dir():
+        raise ValueError(f"zoo directory {root} exists and is not a folder")
+    root.mkdir(parents=True, exist_ok=True)
 
 
 def train_zoo(out_dir: str | os.PathLike, configs: Sequence[Config] | None = None, *,
@@ -471,7 +684,9 @@ def train_zoo(out_dir: str | os.PathLike, configs: Sequence[Config] | None = Non
     limits. A configuration whose folder holds ``train.json`` is done and skipped; one with a
     checkpoint but no ``train.json`` was interrupted and is resumed where it stopped. The scene sets
     are loaded once for the whole zoo. One progress bar counts models. Writes ``out_dir/zoo.json``
-    (per configuration: status, steps, minutes) atomically after each model and returns it."""
+    (per configuration: status, steps, minutes, last training loss, validation loss) atomically after
+    each model and returns it. In a process group (torchrun) every model trains data-parallel and
+    rank 0 alone reads and writes ``out_dir``; every rank returns the same index."""
     from tqdm.auto import tqdm
 
     from csglab.atomic import write_bytes
@@ -488,40 +703,36 @@ def train_zoo(out_dir: str | os.PathLike, configs: Sequence[Config] | None = Non
     if minutes_per_model is not None:
         base = replace(base, steps=10 ** 9, minutes=float(minutes_per_model))
     root = Path(out_dir)
-    if root.exists() and not root.is_dir():
-        raise ValueError(f"zoo directory {root} exists and is not a folder")
-    root.mkdir(parents=True, exist_ok=True)
+    _rank0_first(functools.partial(_zoo_folder, root), share=True)
+    rank, world = _rank_world()
+
+    def write(path: Path, payload: dict[str, Any]) -> None:
+        if rank == 0:
+            write_bytes(path, (json.dumps(payload, indent=2) + "\n").encode())
+
     index: dict[str, Any] = {"format": "csglab.zoo/1", "models": {}}
     scenes = val = None
-    bar = tqdm(total=len(zoo), desc="zoo", disable=not progress)
+    bar = tqdm(total=len(zoo), desc="zoo", disable=not progress or rank != 0)
     try:
         for c in zoo:
             folder = checkpoint_path(root, c).parent
             cfg = replace(base, k_total=c.k_total, k_neg=c.k_neg, faces=c.faces, mode=None)
-            if (folder / DONE).is_file():
-                summary = json.loads((folder / DONE).read_text())
-                index["models"][c.name] = {"status": "done before", **summary}
+            done, resume, cfg = _rank0_first(functools.partial(_zoo_plan, folder, cfg), share=True)
+            if done is not None:
+                index["models"][c.name] = {"status": "done before", **done}
             else:
-                resume = checkpoint_path(root, c).is_file()
-                if resume and cfg.minutes is not None:  # the budget spans interruptions
-                    _, ckpt = load_checkpoint(checkpoint_path(root, c), c.k_total, c.k_neg, c.faces)
-                    left = cfg.minutes - float(ckpt.get("seconds", 0.0)) / 60
-                    cfg = replace(cfg, minutes=max(left, 1e-3), steps=max(int(ckpt["step"]) + 1, cfg.steps))
                 if scenes is None:
-                    scenes = load_scene_set(cfg.scenes, cfg.size, "train", cfg.source, cfg.pool_surface,
-                                            cfg.pool_free, cfg.seed, cfg.epsilon, cfg.nyu_mat, cfg.nyu_splits,
-                                            progress=False)
-                    val = (load_scene_set(cfg.val_scenes, cfg.size, "val", cfg.source, cfg.pool_surface,
-                                          cfg.pool_free, cfg.seed, cfg.epsilon, cfg.nyu_mat, cfg.nyu_splits,
-                                          progress=False) if cfg.val_scenes else None)
+                    scenes = _scene_set(cfg, "train", False)
+                    val = _scene_set(cfg, "val", False) if cfg.val_scenes else None
                 bar.set_postfix(model=c.name, refresh=True)
                 r = train(cfg, folder, resume=resume, progress=False, device=device, scenes=scenes, val=val)
-                summary = {"steps": r.steps_done, "minutes": r.seconds / 60,
+                summary = {"steps": r.steps_done, "minutes": r.seconds / 60, "world_size": world,
+                           "train_loss": r.history["train"][-1]["loss"] if r.history["train"] else None,
                            "val_loss": r.history["val"][-1]["loss"] if r.history["val"] else None,
                            "config": cfg.to_dict()}
-                write_bytes(folder / DONE, (json.dumps(summary, indent=2) + "\n").encode())
+                write(folder / DONE, summary)
                 index["models"][c.name] = {"status": "resumed" if resume else "trained", **summary}
-            write_bytes(root / ZOO_INDEX, (json.dumps(index, indent=2) + "\n").encode())
+            write(root / ZOO_INDEX, index)
             bar.update(1)
     finally:
         bar.close()

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -173,3 +174,106 @@ def test_template_start_is_a_descent_fit_and_the_untrained_prediction(cache) -> 
         model.set_start(random_start(cfg.k_total + 1, cfg.k_neg))
     with pytest.raises(ValueError, match="template_steps"):
         _cfg(template_steps=-1)
+
+
+# ---- data-parallel training (DDP, 2 CPU processes) -------------------------------------------------
+
+DDP_TIMEOUT = 240  # seconds for both workers, start to end; then they are killed and the test fails
+
+
+def _ddp_worker(rank: int, port: int, cfg: dict, out: str) -> None:
+    """One of 2 ranks, set up as torchrun sets them up. Into ``out``: ``global`` (1 step, global-batch
+    BatchNorm), ``resumed`` (a copy of it resumed to 3 steps) and ``fresh3`` (3 steps in one go), and
+    ``local`` (1 step with each rank's own BatchNorm statistics, what plain DDP would do)."""
+    import shutil
+    from pathlib import Path
+
+    import torch.distributed as dist
+
+    import csglab.train as tr
+
+    os.environ.update(RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE="2", MASTER_ADDR="127.0.0.1",
+                      MASTER_PORT=str(port))
+    torch.set_num_threads(1)
+    config = TrainConfig.from_dict(cfg)
+    with tr.distributed("cpu") as (r, world):
+        assert (r, world) == (rank, 2)
+        tr.train(config, Path(out, "global"), progress=False, device="cpu")
+        if rank == 0:
+            shutil.copytree(Path(out, "global"), Path(out, "resumed"))
+        dist.barrier()
+        tr.train(replace(config, steps=3), Path(out, "resumed"), resume=True, progress=False, device="cpu")
+        tr.train(replace(config, steps=3), Path(out, "fresh3"), progress=False, device="cpu")
+        tr._global_batchnorm = lambda model, group: None
+        tr.train(config, Path(out, "local"), progress=False, device="cpu")
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _run_ddp(cfg: TrainConfig, out) -> None:
+    """The 2 workers, spawned; killed (and the test failed) past DDP_TIMEOUT."""
+    import time
+
+    import torch.multiprocessing as mp
+
+    ctx = mp.start_processes(_ddp_worker, args=(_free_port(), cfg.to_dict(), str(out)), nprocs=2, join=False,
+                             daemon=True, start_method="spawn")
+    deadline = time.monotonic() + DDP_TIMEOUT
+    try:
+        while not ctx.join(timeout=1):  # raises when a worker fails (and ends the other)
+            assert time.monotonic() < deadline, f"the DDP workers did not finish in {DDP_TIMEOUT} s"
+    finally:
+        for p in ctx.processes:
+            if p.is_alive():
+                p.kill()
+                p.join()
+
+
+def _payload(path) -> dict:
+    return torch.load(path / "checkpoint.pt", weights_only=True)
+
+
+def _max_diffs(a: dict, b: dict) -> dict[str, float]:
+    """Max |Δ| between two checkpoints: weights, BatchNorm running statistics, AdamW's first moment
+    exp_avg = (1 − β1)·gradient after one step, and its largest |exp_avg| (the gradient's scale)."""
+    sa, sb = a["state_dict"], b["state_dict"]
+    ma, mb = a["optimizer"]["state"], b["optimizer"]["state"]
+
+    def diff(keys) -> float:
+        return max(float((sa[k].float() - sb[k].float()).abs().max()) for k in keys)
+
+    stats = ("running_mean", "running_var", "num_batches_tracked")
+    return {"weights": diff(k for k in sa if not k.endswith(stats)),
+            "bn_stats": diff(k for k in sa if k.endswith(stats[:2])),
+            "grad": max(float((ma[i]["exp_avg"] - mb[i]["exp_avg"]).abs().max()) for i in ma),
+            "grad_scale": max(float(m["exp_avg"].abs().max()) for m in mb.values())}
+
+
+def test_ddp_step_equals_single_process_step(tmp_path, cache) -> None:
+    """2 CPU ranks (gloo) on a global batch of 5 (shares of 2 and 3) against one process on the same
+    batch, one step: the gradients (AdamW's first moment), BatchNorm running statistics and recorded
+    loss agree to float precision, the weights to a small part of one step (Adam's g / (|g| + ε),
+    ε = 1e-8, magnifies float noise of near-zero gradients by up to lr / ε); only rank 0 wrote. With
+    each rank's own BatchNorm statistics both are off by far more, so the test sees what global
+    statistics change. Resuming under DDP continues bit-for-bit (rank 0 reads and sends the checkpoint)."""
+    cfg = _cfg(steps=1, batch=5, amp=False, val_scenes=0)
+    single = train(cfg, tmp_path / "single", progress=False, device="cpu")
+    _run_ddp(cfg, tmp_path / "ddp")
+    s1 = _payload(tmp_path / "single")
+    g1, local, resumed, fresh = (_payload(tmp_path / "ddp" / n)
+                                 for n in ("global", "local", "resumed", "fresh3"))
+    assert sorted(p.name for p in (tmp_path / "ddp" / "global").iterdir()) == ["checkpoint.pt"]
+    d, dl = _max_diffs(g1, s1), _max_diffs(local, s1)
+    print(f"\nDDP vs one process, 1 step: {d}\nper-rank BatchNorm statistics instead: {dl}")
+    assert d["grad"] < 1e-5 * d["grad_scale"] and d["bn_stats"] < 1e-5, d
+    assert d["weights"] < 0.1 * cfg.lr, d
+    assert abs(g1["history"]["train"][0]["loss"] - single.history["train"][0]["loss"]) < 1e-6
+    assert dl["grad"] > 100 * d["grad"] and dl["bn_stats"] > 100 * d["bn_stats"] and dl["weights"] > cfg.lr
+    assert resumed["step"] == fresh["step"] == 3
+    assert all(torch.equal(v, fresh["state_dict"][k]) for k, v in resumed["state_dict"].items())
