@@ -16,12 +16,17 @@ first point with sdf < 0 brackets the surface between it and the previous point,
 precision); we do the same.
 
 Speed: rays are first clipped to bounding spheres of the positive polytopes (`bounding_spheres`, from
-the exact polytope vertices; negatives only remove material), only unconverged rays are evaluated each
-iteration, the SDF is evaluated (by the pruned `csglab.csg.CSGEvaluator`) under ``torch.no_grad`` in
-chunks (bounded memory). Outputs, per pixel: z-depth in metres (0 where no hit), the unit outward
-normal in the camera frame (∇sdf at the hit, analytic: the softmax of the active primitive's
-halfspaces), the hit mask, the face-label triple (face i, positive j, negative k or NO_NEGATIVE) of
-`csglab.csg.face_triples` (−1 everywhere where no hit), and the number of march steps each ray took.
+the exact polytope vertices; negatives only remove material); far from the surface (a lower bound of
+the sdf from max_i h_i alone above ``near``) that bound stands in for the sdf, and the log-sum-exp is
+computed only for the primitives that can attain the min (`csglab.csg.CSGEvaluator`). On the CPU one C
+kernel (`csglab._ctrace`, OpenMP over rays) marches, refines and shades every ray; elsewhere, or where
+it cannot be built (no compiler, ``CSGLAB_NO_CKERNEL=1``), a torch loop evaluates only the unconverged
+rays each iteration, in chunks (bounded memory). Both run the same algorithm in FP32 and agree up to
+rounding (tests/test_render.py states how far). Outputs, per pixel: z-depth in metres (0 where no hit),
+the unit outward normal in the camera frame (∇sdf at the hit, analytic: the softmax of the active
+primitive's halfspaces), the hit mask, the face-label triple (face i, positive j, negative k or
+NO_NEGATIVE) of `csglab.csg.face_triples` (−1 everywhere where no hit), and the number of march steps
+each ray took.
 """
 
 from __future__ import annotations
@@ -34,6 +39,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from csglab import _ctrace
 from csglab.csg import CSGEvaluator
 from csglab.data import Camera
 from csglab.mesh import positive_vertices
@@ -108,17 +114,18 @@ def _sphere_interval(origin: Tensor, dirs: Tensor, centers: Tensor, radii: Tenso
     return t0, t1
 
 
-def _trace(ev: CSGEvaluator, origin: Tensor, dirs: Tensor, t0: Tensor, t1: Tensor, min_step: float,
-           step_scale: float, max_steps: int, bisect_steps: int, chunk: int
-           ) -> tuple[Tensor, Tensor, Tensor]:
-    """March every ray from t0; returns (t_hit, hit mask, steps)."""
+def _trace(ev: CSGEvaluator, origin: Tensor, dirs: Tensor, centres: Tensor, radii: Tensor, min_step: float,
+           step_scale: float, max_steps: int, bisect_steps: int, near: float, chunk: int
+           ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """The torch tracer: march every ray from t0, halve the hit's last step, then the surface; returns
+    (t, hit mask, steps, normals, face triples) as `csglab._ctrace.trace`."""
+    t0, t1 = _sphere_interval(origin, dirs, centres, radii)
     n = len(dirs)
     t = t0.clone()
     t_prev = t0.clone()
     steps = torch.zeros(n, dtype=torch.int32, device=dirs.device)
     hit = torch.zeros(n, dtype=torch.bool, device=dirs.device)
     active = torch.nonzero(t1 >= t0).squeeze(-1)
-    near = 2.0 * float(ev.slack.max()) + min_step / step_scale  # below this lower bound: exact sdf
     for _ in range(max_steps):
         if len(active) == 0:
             break
@@ -142,7 +149,12 @@ def _trace(ev: CSGEvaluator, origin: Tensor, dirs: Tensor, t0: Tensor, t1: Tenso
         hi = torch.where(inside, mid, hi)
         lo = torch.where(inside, lo, mid)
     t[idx] = 0.5 * (lo + hi)
-    return t, hit, steps
+    normals = torch.zeros(n, 3, device=dirs.device)
+    faces = torch.full((n, 3), -1, dtype=torch.long, device=dirs.device)
+    for i in range(0, len(idx), chunk):
+        sel = idx[i:i + chunk]
+        normals[sel], faces[sel] = ev.surface(origin + t[sel, None] * dirs[sel])
+    return t, hit, steps, normals, faces
 
 
 def _render_one(prims: Primitives, camera: Camera, center: np.ndarray, scale: float, min_step: float,
@@ -151,17 +163,14 @@ def _render_one(prims: Primitives, camera: Camera, center: np.ndarray, scale: fl
     dirs, rz = (x.to(dev) for x in camera_rays(camera))
     origin = torch.as_tensor(-center * scale, dtype=torch.float32, device=dev)
     ev = CSGEvaluator(prims)
-    t0, t1 = _sphere_interval(origin, dirs, *bounding_spheres(prims))
-    t, hit, steps = _trace(ev, origin, dirs, t0, t1, min_step, step_scale, max_steps, bisect_steps, chunk)
-    idx = torch.nonzero(hit).squeeze(-1)
-    n = len(dirs)
-    depth = torch.zeros(n, device=dev)
-    depth[idx] = t[idx] * rz[idx] / scale
-    normals = torch.zeros(n, 3, device=dev)
-    faces = torch.full((n, 3), -1, dtype=torch.long, device=dev)
-    for i in range(0, len(idx), chunk):
-        sel = idx[i:i + chunk]
-        normals[sel], faces[sel] = ev.surface(origin + t[sel, None] * dirs[sel])
+    spheres = bounding_spheres(prims)
+    near = 2.0 * float(ev.slack.max()) + min_step / step_scale  # below this lower bound: exact sdf
+    args = (ev, origin, dirs, *spheres, min_step, step_scale, max_steps, bisect_steps, near)
+    if dev.type == "cpu" and _ctrace.load() is not None:
+        t, hit, steps, normals, faces = _ctrace.trace(*args)
+    else:
+        t, hit, steps, normals, faces = _trace(*args, chunk)
+    depth = torch.where(hit, t * rz / scale, 0.0)
     h, w = camera.height, camera.width
     return {"depth": depth.reshape(h, w).cpu().numpy(), "normals": normals.reshape(h, w, 3).cpu().numpy(),
             "mask": hit.reshape(h, w).cpu().numpy(), "faces": faces.reshape(h, w, 3).cpu().numpy(),
@@ -177,8 +186,9 @@ def render(prims: Primitives, camera: Camera, height: int | None = None, width: 
     ``normalisation`` (a `csglab.sampling.Normalisation`, usually ``samples.normalisation``) maps the
     camera's metric frame to the primitives' frame; None means the primitives live in camera-frame
     metres. ``min_step`` is in the primitives' units. Rays that miss every positive's bounding sphere, or
-    take more than ``max_steps`` march steps, miss. Runs on the primitives' device, in FP32. Batched
-    primitives render one set at a time and stack the results along the leading axes.
+    take more than ``max_steps`` march steps, miss. Runs on the primitives' device, in FP32 (on the CPU
+    by the C tracer where it builds; ``chunk`` bounds the torch tracer's batch). Batched primitives
+    render one set at a time and stack the results along the leading axes.
     """
     if not isinstance(prims, Primitives):
         raise ValueError(f"render needs Primitives, got {type(prims).__name__}")
