@@ -112,8 +112,8 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
         /* per block of LANES points and every primitive k: halfspaces H, softmax weights W, phi, C, dC */
         float *H = malloc(sizeof(float) * K * F * LANES), *W = malloc(sizeof(float) * K * F * LANES);
         float *PHI = malloc(sizeof(float) * K * LANES), *CK = malloc(sizeof(float) * K * LANES);
-        float *DC = malloc(sizeof(float) * K * LANES);
-        if (!H || !W || !PHI || !CK || !DC) {
+        float *DC = malloc(sizeof(float) * K * LANES), *SINV = malloc(sizeof(float) * K * LANES);
+        if (!H || !W || !PHI || !CK || !DC || !SINV) {
             #pragma omp atomic write
             failed = 1;
         }
@@ -186,7 +186,7 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
                         for (int l = 0; l < LANES; l++) {
                             int better = mb < bb[l];
                             bb[l] = better ? mb : bb[l]; aa[l] = better ? k : aa[l];
-                            phi[l] = mb; c[l] = 0.f; dc[l] = 0.f;
+                            phi[l] = mb; c[l] = 0.f; dc[l] = 0.f; SINV[k * LANES + l] = 0.f;
                         }
                         continue;
                     }
@@ -207,13 +207,19 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
                    bound, used only to rank primitives that are all as far). No guide lane can enter
                    the top-G either (phi >= m >= worst), so guidance is unchanged. */
                 const float *gmk = k < kpos ? gp : gn;
-                int far = 1;
-                #pragma omp simd reduction(&:far)
-                for (int l = 0; l < LANES; l++)
-                    far &= (sigma * m[l] > 20.f) & !(gmk[l] > 0.5f && m[l] < worst);
+                float mlo = FLT_MAX, mg = FLT_MAX;  /* min m over the lanes, and over the guide lanes */
+                #pragma omp simd reduction(min:mlo, mg)
+                for (int l = 0; l < LANES; l++) {
+                    mlo = m[l] < mlo ? m[l] : mlo;
+                    float mm = gmk[l] > 0.5f ? m[l] : FLT_MAX;
+                    mg = mm < mg ? mm : mg;
+                }
+                int far = sigma * mlo > 20.f && mg >= worst;
                 if (far) {
                     #pragma omp simd
-                    for (int l = 0; l < LANES; l++) { phi[l] = m[l]; c[l] = 0.f; dc[l] = 0.f; }
+                    for (int l = 0; l < LANES; l++) {
+                        phi[l] = m[l]; c[l] = 0.f; dc[l] = 0.f; SINV[k * LANES + l] = 0.f;
+                    }
                 } else {
                 for (int i = 0; i < F; i++) {
                     #pragma omp simd
@@ -230,11 +236,7 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
                     float eu = exp_fast(u), ck = 1.0f / (1.0f + eu);
                     c[l] = ck;
                     dc[l] = -sigma * ck * (eu * ck);  /* dC/dphi; 1 - C = e^u C, no cancellation */
-                    s[l] = 1.0f / s[l];
-                }
-                for (int i = 0; i < F; i++) {
-                    #pragma omp simd
-                    for (int l = 0; l < LANES; l++) w[i][l] *= s[l];  /* softmax_i(delta h) */
+                    SINV[k * LANES + l] = 1.0f / s[l];  /* softmax_i(delta h) = w_i SINV (used lazily) */
                 }
                 }
                 const float *gm = pos ? gp : gn;  /* 1 where a point guides this set */
@@ -243,19 +245,25 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
                     int better = phi[l] < bb[l];
                     bb[l] = better ? phi[l] : bb[l]; aa[l] = better ? k : aa[l]; ss[l] += c[l];
                 }
-                /* guidance: the G smallest phi_k over guide points; rarely anything to insert. */
-                float lo = FLT_MAX;
+                /* guidance: the G smallest phi_k over guide points; rarely anything to insert. Nearest: only
+                   where the block's sphere can come nearer the centre than the nearest so far. */
+                if (!(pos ? guide_pos : guide_neg)) continue;
+                float dcb = sqrtf((bx - cx) * (bx - cx) + (by - cy) * (by - cy) + (bz - cz) * (bz - cz)) - rb;
+                int can_near = dcb <= 0.f || dcb * dcb < lv[k];
                 int any = 0;
-                #pragma omp simd reduction(|:any) reduction(min:lo)
+                #pragma omp simd reduction(|:any)
+                for (int l = 0; l < LANES; l++) any |= gm[l] > 0.5f && phi[l] < worst;
+                if (any)
+                    for (int l = 0; l < nl; l++)
+                        if (gm[l] > 0.5f && phi[l] < kv[0]) top_insert(kv, kix, G, phi[l], base + l);
+                if (!can_near) continue;
+                float lo = FLT_MAX;
+                #pragma omp simd reduction(min:lo)
                 for (int l = 0; l < LANES; l++) {
-                    any |= gm[l] > 0.5f && phi[l] < worst;
                     float dx = x[l] - cx, dy = y[l] - cy, dz = z[l] - cz;
                     d2[l] = gm[l] > 0.5f ? dx * dx + dy * dy + dz * dz : FLT_MAX;
                     lo = d2[l] < lo ? d2[l] : lo;
                 }
-                if (any)
-                    for (int l = 0; l < nl; l++)
-                        if (gm[l] > 0.5f && phi[l] < kv[0]) top_insert(kv, kix, G, phi[l], base + l);
                 if (lo < lv[k])
                     for (int l = 0; l < nl; l++)
                         if (d2[l] < lv[k]) { lv[k] = d2[l]; li[k] = base + l; }
@@ -280,7 +288,7 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
                 for (int set = 0; set < (K > kpos ? 2 : 1); set++) {
                     int k = set ? kn : kp;
                     float gr = set ? r * don : (K > kpos ? (1.f - split) * r * dop + split * (cp - yl) : r);
-                    float gphi = 2.0f * gr * DC[k * LANES + l];
+                    float gphi = 2.0f * gr * DC[k * LANES + l] * SINV[k * LANES + l];
                     if (gphi != 0.f)
                         add_grad(g, K, F, k, gphi, W + (int64_t)k * F * LANES + l,
                                  H + (int64_t)k * F * LANES + l, PHI[k * LANES + l], delta[k],
@@ -288,7 +296,7 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
                 }
                 if (K > kpos && fr && yl <= 0.5f && cn > 0.5f) {
                     val[4] += (double)cp * cp;
-                    float gphi = 2.0f * cp * DC[kp * LANES + l];
+                    float gphi = 2.0f * cp * DC[kp * LANES + l] * SINV[kp * LANES + l];
                     if (gphi != 0.f)
                         add_grad(gs + 3 * R, K, F, kp, gphi, W + (int64_t)kp * F * LANES + l,
                                  H + (int64_t)kp * F * LANES + l, PHI[kp * LANES + l], delta[kp],
@@ -310,11 +318,11 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
                 for (int l = 0; l < nl; l++)
                     if (S[l] > tau) val[2 + set] += (double)(S[l] - tau) * (S[l] - tau);
                 for (int k = set ? kpos : 0; k < (set ? K : kpos); k++) {
-                    const float *dc = DC + k * LANES, *phi = PHI + k * LANES;
+                    const float *dc = DC + k * LANES, *phi = PHI + k * LANES, *si = SINV + k * LANES;
                     float gl[LANES];
                     int act = 0;
                     #pragma omp simd reduction(|:act)
-                    for (int l = 0; l < LANES; l++) { gl[l] = on[l] * dc[l]; act |= gl[l] != 0.f; }
+                    for (int l = 0; l < LANES; l++) { gl[l] = on[l] * dc[l] * si[l]; act |= gl[l] != 0.f; }
                     if (!act) continue;
                     float gdk = 0.f;
                     for (int i = 0; i < F; i++) {
@@ -340,7 +348,7 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
                 arg_neg[base + l] = K > kpos ? an[l] : -1; sum_neg[base + l] = sn[l];
             }
         }
-        free(H); free(W); free(PHI); free(CK); free(DC);
+        free(H); free(W); free(PHI); free(CK); free(DC); free(SINV);
         FTZ_OFF();
     }
     return failed ? -2 : 0;
