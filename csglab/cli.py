@@ -372,7 +372,8 @@ def _add_train_zoo_parser(sub: Any) -> None:
         "train-zoo", help="train the zoo's networks (one per configuration) for `ensemble --zoo`",
         description="Train one network start per (K_total, K−) configuration into DIR/k{K}_n{N}_f{F}/ "
                     "(checkpoint.pt, train.json). Finished configurations are skipped, an interrupted one is "
-                    "resumed; DIR/zoo.json lists them all.")
+                    "resumed; DIR/zoo.json lists them all. Runs data-parallel, unchanged, under torchrun "
+                    "--nproc-per-node N (gloo on CPU, nccl on CUDA; --batch is the global batch).")
     p.add_argument("--out", metavar="DIR", type=Path, required=True, help="zoo folder")
     p.add_argument("--configs", metavar="LIST", type=_configs, default="paper",
                    help="K_total:K− items, comma-separated, or 'paper' (the paper's 18, default) or 'pos'")
@@ -393,19 +394,22 @@ def _add_train_zoo_parser(sub: Any) -> None:
 
 
 def run_train_zoo(args: argparse.Namespace) -> int:
-    """``csglab train-zoo``: `csglab.train.train_zoo`, then one line per model."""
-    from csglab.train import TrainConfig, train_zoo
+    """``csglab train-zoo``: `csglab.train.train_zoo`, then one line per model. Under ``torchrun
+    --nproc-per-node N`` it trains data-parallel (`csglab.train.distributed`); rank 0 prints."""
+    from csglab.train import TrainConfig, distributed, train_zoo
 
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     if args.minutes_per_model is not None and not args.minutes_per_model > 0:
         raise ValueError(f"--minutes-per-model must be > 0, got {args.minutes_per_model}")
     base = TrainConfig(scenes=args.scenes, size=args.size, batch=args.batch, seed=args.seed)
-    index = train_zoo(args.out, args.configs, steps=args.steps, minutes_per_model=args.minutes_per_model,
-                      base=base, progress=not args.quiet, device=args.device)
-    if not args.quiet:
+    with distributed(args.device) as (rank, _):
+        index = train_zoo(args.out, args.configs, steps=args.steps, minutes_per_model=args.minutes_per_model,
+                          base=base, progress=not args.quiet, device=args.device)
+    if not args.quiet and rank == 0:
         for name, m in index["models"].items():
-            print(f"{name:>6}: {m['status']}, {m['steps']} steps, {m['minutes']:.1f} min")
+            loss = "" if m.get("train_loss") is None else f", train loss {m['train_loss']:.4f}"
+            print(f"{name:>6}: {m['status']}, {m['steps']} steps, {m['minutes']:.1f} min{loss}")
     return 0
 
 

@@ -34,10 +34,12 @@ each normalising by their own share would train another network than one process
 layers become `GlobalBatchNorm2d`: the mean and variance of the *global* batch, summed over the ranks
 by a differentiable all-reduce (torch's SyncBatchNorm does the same on GPUs only; this one runs on gloo
 and nccl alike), so one DDP step equals one single-process step on the same global batch to float
-tolerance (tests/test_train.py checks it with 2 CPU processes). Eval-mode BatchNorm (the running
-statistics) would have made every rank agree too, but it trains another network than the
-single-process run; SyncBatchNorm-style statistics keep the one training. The returned model has plain
-BatchNorm2d again; checkpoints are the same either way.
+tolerance. tests/test_train.py checks it with 2 CPU processes in float32: gradients agree to 3e-7
+relative, weights to 5e-6 (a fortieth of one AdamW step), where per-rank statistics are off by 3e-2
+and 4e-4. Under bf16 autocast (``amp``, the default) the agreement is bf16's (gradients to ~2e-3
+relative): as close as one process on 1 and on 2 threads comes to itself. Eval-mode BatchNorm (fixed
+running statistics) would also make the ranks agree, but it trains another network than the one
+process does. The returned model has plain BatchNorm2d again; checkpoints are the same either way.
 """
 
 from __future__ import annotations
