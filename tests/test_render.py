@@ -128,19 +128,22 @@ def scene(k_total: int, k_neg: int, faces: int, seed: int) -> Primitives:
 
 @pytest.mark.skipif(not HAS_C, reason="no C compiler: only the torch tracer")
 @pytest.mark.parametrize("backend", ["c"], indirect=True)
-@pytest.mark.parametrize("k_total, k_neg, faces, seed, min_step, bisect",
-                         [(36, 12, 6, 0, MIN_STEP_METRICS, 6), (24, 8, 12, 1, MIN_STEP_METRICS, 6),
-                          (12, 0, 6, 2, MIN_STEP_METRICS, 6), (36, 12, 6, 3, MIN_STEP_BEAUTY, 3)])
-def test_c_tracer_agrees_with_torch(backend, monkeypatch, k_total, k_neg, faces, seed, min_step, bisect):
+@pytest.mark.parametrize("k_total, k_neg, faces, seed, min_step, bisect, max_steps",
+                         [(36, 12, 6, 0, MIN_STEP_METRICS, 6, 512), (24, 8, 12, 1, MIN_STEP_METRICS, 6, 512),
+                          (12, 0, 6, 2, MIN_STEP_METRICS, 6, 512), (36, 12, 6, 3, MIN_STEP_BEAUTY, 3, 512),
+                          (36, 12, 6, 0, MIN_STEP_METRICS, 6, 8)])
+def test_c_tracer_agrees_with_torch(backend, monkeypatch, k_total, k_neg, faces, seed, min_step, bisect,
+                                    max_steps):
     """Both run one algorithm in FP32 and differ by rounding only, so a halving may decide the other way
     where the sdf at its midpoint is within rounding of 0: the hit parameters t then differ by at most
     one final bracket, |Δt| ≤ min_step / 2^bisect_steps, plus 1e-6 (a few FP32 ulps of t ≈ 1-2) in
-    normalised units (|Δdepth| ≤ that / scale). Measured on these four scenes (3072 rays each): the
-    masks equal, |Δt| ≤ 1.0014 brackets, steps differ on ≤ 2 rays, faces equal on every common hit,
-    normals within 5e-5 wherever the hit points agree to 1e-6 and within 1e-4 on all but ≤ 5 hits
-    (≤ 0.2 %; ≤ 1e-3 there, ~δ·|Δt| near an edge). The bounds below leave a little room."""
+    normalised units (|Δdepth| ≤ that / scale). Measured on these scenes (3072 rays each; the last stops
+    most rays at 8 steps, 39 % hit): the masks equal, |Δt| ≤ 1.0014 brackets, steps differ on ≤ 2 rays,
+    faces equal on every common hit, normals within 5e-5 wherever the hit points agree to 1e-6 and
+    within 1e-4 on all but ≤ 5 hits (≤ 0.2 %; ≤ 1e-3 there, ~δ·|Δt| near an edge). The bounds below
+    leave a little room."""
     p = scene(k_total, k_neg, faces, seed)
-    kw = dict(normalisation=SCENE_NORM, min_step=min_step, bisect_steps=bisect)
+    kw = dict(normalisation=SCENE_NORM, min_step=min_step, bisect_steps=bisect, max_steps=max_steps)
     c = render(p, SCENE_CAM, **kw)
     monkeypatch.setattr(_ctrace, "load", lambda: None)
     ref = render(p, SCENE_CAM, **kw)
