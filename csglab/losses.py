@@ -141,7 +141,8 @@ class Scan:
 
 
 class _Precomputed(torch.autograd.Function):
-    """A value whose gradient with respect to (normals, bias, delta) was computed by the C kernel."""
+    """Values (T,) whose gradients with respect to (normals, bias, delta) the C kernel computed:
+    g_normals (T, K, f, 3), g_bias (T, K, f), g_delta (T, K)."""
 
     @staticmethod
     def forward(ctx, value, g_normals, g_bias, g_delta, normals, bias, delta):  # noqa: D102
@@ -151,7 +152,8 @@ class _Precomputed(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad):  # noqa: D102
         g_normals, g_bias, g_delta = ctx.saved_tensors
-        return None, None, None, None, grad * g_normals, grad * g_bias, grad * g_delta
+        return (None, None, None, None, torch.tensordot(grad, g_normals, 1), torch.tensordot(grad, g_bias, 1),
+                torch.tensordot(grad, g_delta, 1))
 
 
 def _phi(normals: Tensor, bias: Tensor, delta: Tensor, x: Tensor) -> Tensor:
@@ -216,11 +218,11 @@ def _scan_c(points: Tensor, labels: Tensor, free: Tensor, normals: Tensor, bias:
     top = torch.where(v < 3e38, ti.gather(1, j), -1)
     lv_min, lj = o["loc_val"].min(0)
     nearest = torch.where(lv_min < 3e38, o["loc_idx"].long().gather(0, lj[None])[0], -1)
-    dt = normals.dtype
-    grads = [(g_[:k * f * 3].reshape(k, f, 3).to(dt), g_[k * f * 3:k * f * 4].reshape(k, f).to(dt),
-              g_[k * f * 4:].to(dt)) for g_ in o["grads"]]
+    g_ = o["grads"].to(normals.dtype)  # (4, R): the gradients of the four fused sums
+    grads = (g_[:, :k * f * 3].reshape(4, k, f, 3), g_[:, k * f * 3:k * f * 4].reshape(4, k, f),
+             g_[:, k * f * 4:])
     return Scan(o["arg_pos"].long(), o["sum_pos"], o["arg_neg"].long(), o["sum_neg"], top, nearest,
-                {"values": o["values"].to(dt), "grads": grads})
+                {"values": o["values"].to(normals.dtype), "grads": grads})
 
 
 def scan(prims: Primitives, points: Tensor, labels: Tensor, free: Tensor, weights: LossWeights | None = None,
@@ -275,18 +277,16 @@ def _set_terms(normals: Tensor, offsets: Tensor, center: Tensor, delta: Tensor, 
     bias = face_bias(normals, offsets, center)
     n = x.shape[0]
 
-    parts = {t: [] for t in TERMS[3:]}
     n_free = free.sum().clamp(min=1)
     if sc.fused is not None:  # the C kernel's values and exact gradients (csglab._cscan)
-        (v_free, v_surf, v_opos, v_oneg, v_hid), grads = sc.fused["values"], sc.fused["grads"]
         n_surf = (~free).sum().clamp(min=1)
-        terms = {}
-        for name, value, grad, count in (("sample", v_free, grads[0], n_free),
-                                         ("surface", v_surf, grads[1], n_surf),
-                                         ("overlap", v_opos + v_oneg, grads[2], n),
-                                         ("hidden", v_hid, grads[3], n_free)):
-            terms[name] = _Precomputed.apply(value / count, *(g / count for g in grad), normals, bias, delta)
-        del parts["overlap"]
+        # free SSE, surface SSE, overlap+, overlap-, hidden; the two overlap sums make one term
+        count = torch.stack((n_free, n_surf, torch.tensor(n, device=x.device), n_free)).to(x.dtype)
+        v = sc.fused["values"]
+        value = torch.stack((v[0], v[1], v[2] + v[3], v[4])) / count
+        g_n, g_b, g_d = (g / count.reshape(-1, *[1] * (g.dim() - 1)) for g in sc.fused["grads"])
+        fused = _Precomputed.apply(value, g_n, g_b, g_d, normals, bias, delta)
+        terms = dict(zip(("sample", "surface", "overlap", "hidden"), fused.unbind(), strict=True))
     else:
         def winner_c(arg: Tensor) -> Tensor:
             return indicator(_phi(normals[arg], bias[arg], delta[arg], x), w.sigma)
@@ -299,29 +299,29 @@ def _set_terms(normals: Tensor, offsets: Tensor, center: Tensor, delta: Tensor, 
             occ, fix = carved(c_pos, c_neg, y, w)  # O, and the split's zero-valued correction
         err = (occ - y).square() + fix
         terms = {"sample": _masked_mean(err, free), "surface": _masked_mean(err, ~free), "hidden": hidden}
-
-    for lo, hi, sums in ((0, k_pos, sc.sum_pos), (k_pos, k, sc.sum_neg)):
-        if hi == lo:
-            continue
-        sl = slice(lo, hi)
-        if sc.fused is None:  # torch scan: recompute the points where Σ C > τ with autograd
+        overlap = []  # recompute the points where Σ C > τ with autograd, per set
+        for sl, sums in ((slice(0, k_pos), sc.sum_pos), (slice(k_pos, k), sc.sum_neg)):
             xa = x[(sums > w.tau).nonzero()[:, 0]]
             h = torch.einsum("nd,kfd->nkf", xa, normals[sl]) + bias[sl]
             c = indicator(lse(h, delta[sl]), w.sigma)
-            parts["overlap"].append(torch.relu(c.sum(1) - w.tau).square().sum() / n)
-        parts["unique"].append(offsets[sl].square().mean())
-        top = sc.top[sl]
-        ok = top >= 0
-        xt = x[top.clamp(min=0)]  # (Ks, G, 3)
-        phi = _phi(normals[sl, None], bias[sl, None], delta[sl, None], xt)
-        miss = 1 - indicator(phi, w.sigma) if w.guidance_form == "cvxnet" else torch.relu(phi)
-        g = (miss.square() * ok).sum(1) / ok.sum(1).clamp(min=1)
-        parts["guidance"].append(g.mean())
-        near = sc.nearest[sl]
-        d2 = (center[sl] - x[near.clamp(min=0)]).square().sum(-1) * (near >= 0)
-        parts["localisation"].append(d2.mean())
-        parts["manhattan"].append((1 - normals[sl].square().amax(-1)).mean())
-    terms.update({t: torch.stack(v).sum() for t, v in parts.items()})
+            overlap.append(torch.relu(c.sum(1) - w.tau).square().sum() / n)
+        terms["overlap"] = overlap[0] + overlap[1]
+
+    # Per-primitive auxiliary terms, each a mean over the positives plus a mean over the negatives:
+    # Σ_k ω_k t_k with ω_k = 1/K+ on the positives and 1/K− on the negatives.
+    is_pos = torch.arange(k, device=x.device) < k_pos
+    omega = torch.where(is_pos, 1.0 / max(k_pos, 1), 1.0 / max(k - k_pos, 1)).to(x.dtype)
+    top, ok = sc.top, sc.top >= 0
+    phi = _phi(normals[:, None], bias[:, None], delta[:, None], x[top.clamp(min=0)])  # (K, G)
+    miss = 1 - indicator(phi, w.sigma) if w.guidance_form == "cvxnet" else torch.relu(phi)
+    near = sc.nearest
+    per_k = torch.stack((
+        offsets.square().mean(-1),                                            # unique
+        (miss.square() * ok).sum(1) / ok.sum(1).clamp(min=1),                 # guidance
+        (center - x[near.clamp(min=0)]).square().sum(-1) * (near >= 0),       # localisation
+        (1 - normals.square().amax(-1)).mean(-1)))                            # manhattan
+    aux = per_k @ omega
+    terms.update(zip(("unique", "guidance", "localisation", "manhattan"), aux.unbind(), strict=True))
     return terms
 
 
