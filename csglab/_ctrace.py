@@ -8,13 +8,16 @@ bounding spheres |o + t·r̂ − c| = R; from t0 it steps t ← t + max(0.8·sdf
 (a hit), t > t1 or ``max_steps`` (a miss), with
 
     h_ik = n_ik·x + b_ik,   Φ_k = m + log Σ_i exp(max(δ_k (h_ik − m), −80)) / δ_k   (m = max_i h_ik),
-    sdf = max(min_{k<K+} Φ_k, −min_{k≥K+} Φ_k).
+    sdf = max(min_{k<K+} Φ_k, −min_{k≥K+} Φ_k),
 
+where along the ray h_ik(o + t·r̂) = (n_ik·o + b_ik) + t·(n_ik·r̂): one product per face and step.
 Far from the surface (its lower bound max(min max_i h+, −min (max_i h− + log(f)/δ)) above ``near``)
 the bound stands in for sdf; otherwise Φ_k is computed only where max_i h_ik ≤ min_k' (max_i h_ik' +
-log(f)/δ_k'), the others cannot attain the min (`csglab.csg.CSGEvaluator.phi_min`). The hit is refined
-by ``bisect_steps`` halvings of its last step; there the normal is ∇sdf = ±Σ_i softmax(δh)_i n_i of the
-answering primitive, normalised, and the face-label triple that of `csglab.csg.face_triples`.
+log(f)/δ_k') (`csglab.csg.CSGEvaluator.phi_min`) and max_i h_ik is below the least Φ so far, and the
+negatives (positives) only where their bounds let them win, since max_i h ≤ Φ ≤ max_i h + log(f)/δ:
+skipping what cannot attain a min leaves the value as it is. The hit is refined by ``bisect_steps``
+halvings of its last step; there the normal is ∇sdf = ±Σ_i softmax(δh)_i n_i of the answering
+primitive, normalised, and the face-label triple that of `csglab.csg.face_triples`.
 
 Built once by `csglab._cscan.compile_kernel`; `load()` is None where there is no compiler (or with
 ``CSGLAB_NO_CKERNEL=1``) and `csglab.render` then uses its torch tracer.
