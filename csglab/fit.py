@@ -7,9 +7,9 @@ fresh random 10% of the samples: once per *epoch* of ⌊1/fraction⌋ steps each
 step ⌊u/fraction⌋ of the epoch (u uniform; none if that is past the epoch), so each step's subset
 takes every sample with probability 10% (its size varies by ~√(0.1·N)), the subsets of an epoch
 are disjoint, and each is laid out as one contiguous slice (`csglab._cscan.epoch` on CPU, a sort
-elsewhere). Each subset is visited in spatial order (`spatial_order`), which lets the loss kernel
-skip whole blocks of points that are far from a primitive. Deterministic per ``seed`` (the CPU
-kernel and the torch draw differ in their random streams).
+elsewhere). Each subset is visited in spatial order (`csglab.sampling.spatial_order`, computed once per
+`Samples`), which lets the loss kernel skip whole blocks of points that are far from a primitive.
+Deterministic per ``seed`` (the CPU kernel and the torch draw differ in their random streams).
 
 Batched: primitives with batch shape (B,) are B independent sets (an ensemble on one frame, or B
 frames with a list of B `Samples`); their losses are summed, so each set follows exactly the path
@@ -101,28 +101,6 @@ def _as_list(samples, batch: tuple[int, ...]) -> list | None:
     return None
 
 
-def _spread_bits(v: Tensor) -> Tensor:
-    """Put bit i of each 10-bit integer at bit 3i (for Morton codes)."""
-    v = v & 0x3FF
-    v = (v | (v << 16)) & 0x030000FF
-    v = (v | (v << 8)) & 0x0300F00F
-    v = (v | (v << 4)) & 0x030C30C3
-    return (v | (v << 2)) & 0x09249249
-
-
-def spatial_order(points: Tensor, bits: int = 10) -> Tensor:
-    """A permutation putting ``points`` (N, 3) in Morton (Z-curve) order of a 2^bits-per-side grid
-    over their bounding box, so that any run of consecutive points is spatially compact (the order
-    is otherwise irrelevant: every loss is a sum over points). ``bits`` ≤ 10."""
-    if not 1 <= bits <= 10:
-        raise ValueError(f"bits must be in 1..10, got {bits}")
-    p = points.detach().float().cpu()
-    lo, hi = p.amin(0), p.amax(0)
-    q = ((p - lo) / (hi - lo).clamp_min(1e-12) * 2 ** bits).long().clamp_(0, 2 ** bits - 1)
-    key = (_spread_bits(q[:, 0]) << 2) | (_spread_bits(q[:, 1]) << 1) | _spread_bits(q[:, 2])
-    return torch.argsort(key, stable=True)
-
-
 class EpochSampler:
     """Epoch-dealt random subsets of one sample set (see the module docstring).
 
@@ -136,10 +114,10 @@ class EpochSampler:
         if len(samples.points) == 0:
             raise ValueError("samples are empty")
         check_points(samples.points)
-        order = spatial_order(samples.points)
-        self.points = samples.points[order].to(device=device, dtype=dtype)
-        self.labels = samples.labels[order].to(device=device, dtype=dtype)
-        self.kind = samples.kind[order].to(device=device, dtype=torch.int8)  # 0..2: cheaper to move
+        points, labels, kind = samples.in_spatial_order()  # cached: a zoo's polishes share it
+        self.points = points.to(device=device, dtype=dtype)
+        self.labels = labels.to(device=device, dtype=dtype)
+        self.kind = kind.to(device=device)
         self.n = len(self.points)
         self.fraction = float(fraction)
         self.per_epoch = max(1, math.floor(1.0 / fraction + 1e-9))

@@ -104,6 +104,29 @@ class Normalisation:
         return cls(center=np.asarray(d["center"], dtype=np.float64), scale=float(d["scale"]))
 
 
+def _spread_bits(v: torch.Tensor) -> torch.Tensor:
+    """Put bit i of each 10-bit integer (int32) at bit 3i (for Morton codes)."""
+    v = v & 0x3FF
+    v = (v | (v << 16)) & 0x030000FF
+    v = (v | (v << 8)) & 0x0300F00F
+    v = (v | (v << 4)) & 0x030C30C3
+    return (v | (v << 2)) & 0x09249249
+
+
+def spatial_order(points: torch.Tensor, bits: int = 10) -> torch.Tensor:
+    """A permutation putting ``points`` (N, 3) in Morton (Z-curve) order of a 2^bits-per-side grid
+    over their bounding box, so that any run of consecutive points is spatially compact (the order
+    is otherwise irrelevant to the losses, sums over points; it lets the loss kernel skip whole blocks
+    of points far from a primitive). ``bits`` ≤ 10 (the 30-bit codes are int32)."""
+    if not 1 <= bits <= 10:
+        raise ValueError(f"bits must be in 1..10, got {bits}")
+    p = points.detach().float().cpu()
+    lo, hi = p.amin(0), p.amax(0)
+    q = ((p - lo) / (hi - lo).clamp_min(1e-12) * 2 ** bits).to(torch.int32).clamp_(0, 2 ** bits - 1)
+    key = (_spread_bits(q[:, 0]) << 2) | (_spread_bits(q[:, 1]) << 1) | _spread_bits(q[:, 2])
+    return torch.sort(key, stable=True).indices
+
+
 @dataclass
 class Samples:
     """Labelled 3-D samples of one frame, in normalised coordinates.
@@ -137,6 +160,18 @@ class Samples:
         return cls(points=points, labels=labels.float(), kind=kind, surface=points.new_zeros(0, 3),
                    normalisation=Normalisation(center=np.zeros(3), scale=1.0), camera=None,
                    frame_shape=(0, 0))
+
+    def in_spatial_order(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``points``, ``labels`` and ``kind`` (as int8) permuted by `spatial_order`, computed once and
+        kept while those three tensors are the same objects, unmodified (every polish of an ensemble
+        on one frame shares it)."""
+        key = tuple((id(x), x._version) for x in (self.points, self.labels, self.kind))
+        cached = self.__dict__.get("_spatial")
+        if cached is None or cached[0] != key:
+            order = spatial_order(self.points)
+            cached = (key, (self.points[order], self.labels[order], self.kind[order].to(torch.int8)))
+            self.__dict__["_spatial"] = cached
+        return cached[1]
 
     def counts(self) -> dict[str, int]:
         """Number of samples of each kind."""

@@ -88,7 +88,7 @@ def test_far_blocks_skipped_exactly(backend):
     most primitives, which the C kernel skips (C ≤ e^-20), most of them by the block's bounding sphere
     alone (3748 of the 6000 points change winner when such skipped pairs stop competing); values and
     gradients still match."""
-    from csglab.fit import spatial_order
+    from csglab.sampling import spatial_order
 
     p = Primitives.random(10, 3, 6, seed=4, size=(0.05, 0.12))
     g = torch.Generator().manual_seed(4)
