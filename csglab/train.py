@@ -24,9 +24,9 @@ run's generator, with one view seed per image, and builds and runs only its cont
 (``batch·r/N`` to ``batch·(r+1)/N``); DDP averages the gradients, each rank's loss being weighted by
 ``N·share/batch`` so that the step is the one of the global batch's mean loss. Only rank 0 touches the
 run's folder: it reads the checkpoint to resume (and sends it to the other ranks), validates, writes
-checkpoints, ``train.json`` and ``zoo.json``, and decides when a time limit is spent; it loads the
-scene sets first, the other ranks then read them from the cache (on several machines share
-``CSGLAB_CACHE`` or fill it beforehand: ``python -m csglab.synth N``).
+checkpoints, ``train.json`` and ``zoo.json``, and decides when a time limit is spent. It loads the
+scene sets first (rendering the rooms into the cache when they are missing); the other ranks then
+read them, another machine's first rank before the rest, so a cache is shared or not alike.
 
 BatchNorm: ResNet-18's BatchNorm2d normalises by the statistics of the batch it sees, so N ranks
 each normalising by their own share would train another network than one process on the whole batch
@@ -237,8 +237,10 @@ def _rank_world() -> tuple[int, int]:
 
 def _rank0_first(fn: Callable[[], T], share: bool) -> T:
     """``fn()`` on rank 0; then its result is sent to every rank (``share``), or the other ranks call
-    ``fn()`` themselves, finding what rank 0 has just written (a cache). Without a process group:
-    ``fn()``. An exception on rank 0 is raised on every rank, so that none waits for a stopped peer."""
+    ``fn()`` themselves, finding what rank 0 has just written (a cache); on another machine, whose
+    cache may not be shared, its first rank (``LOCAL_RANK`` 0) calls it before the rest, so that one
+    process at a time writes a cache. Without a process group: ``fn()``. An exception on rank 0 is
+    raised on every rank, so that none waits for a stopped peer."""
     rank, world = _rank_world()
     if world == 1:
         return fn()
@@ -253,9 +255,13 @@ def _rank0_first(fn: Callable[[], T], share: bool) -> T:
     error, sent = box[0]
     if error is not None:
         raise error
-    if rank == 0:
-        return value
-    return sent if share else fn()
+    if share:
+        return value if rank == 0 else sent
+    first_here = rank != 0 and int(os.environ.get("LOCAL_RANK", rank)) == 0
+    if first_here:
+        value = fn()
+    dist.barrier()
+    return value if rank == 0 or first_here else fn()
 
 
 def _sum_over_ranks(values: list[float], device: torch.device) -> list[float]:
