@@ -55,8 +55,13 @@ test-full: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
+# the speed benchmarks, one JSON line each, also appended to bench/results/speed.jsonl (see bench/README.md;
+# the studies -- bench_descent, bench_negatives, bench_faces, bench_ensemble --study -- run for hours: by hand)
+SPEED_BENCHES := data polish render score ensemble train playground regression
 bench: $(STAMP)
-	@for b in bench/bench_*.py; do echo "== $$b"; $(BIN)/python $$b; done
+	@for b in $(SPEED_BENCHES); do echo "== bench/bench_$$b.py" >&2; \
+		out=$$(OMP_WAIT_POLICY=PASSIVE $(BIN)/python bench/bench_$$b.py) || exit 1; \
+		echo "$$out" | tail -n 1 | tee -a bench/results/speed.jsonl; done
 
 # The zoo of network starts for notebook 06 / `ensemble --zoo`: the paper's 18 configurations, ZOO_MINUTES each
 ZOO_MINUTES ?= 2

@@ -49,7 +49,7 @@ def main() -> None:
         r = real.resized(240, 320)
         out["make_samples_real_240x320_1M_s"] = median_time(lambda: make_samples(r), a.repeats)
         out["real_valid_fraction_640x480"] = round(real.valid_fraction, 4)
-    print(json.dumps(out, indent=2))
+    print(json.dumps(out))
 
 
 if __name__ == "__main__":

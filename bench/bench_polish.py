@@ -82,7 +82,7 @@ def main() -> None:
         "final_total_loss": float(res.history["total"][-1]),
         "machine": f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} threads",
     }
-    print(json.dumps(out, indent=2))
+    print(json.dumps(out))
 
 
 if __name__ == "__main__":

@@ -137,9 +137,9 @@ def main() -> None:
     if a.compare:
         result = compare(a.minutes, a.out, a.batch, a.n_free, a.rooms, a.lr, a.seed, a.template_steps,
                          a.segments)
-        print(json.dumps(result, indent=2))
+        print(json.dumps(result))
     else:
-        print(json.dumps(throughput(a.batch, a.steps, a.warmup, a.repeats, (120, 160)), indent=2))
+        print(json.dumps(throughput(a.batch, a.steps, a.warmup, a.repeats, (120, 160))))
 
 
 if __name__ == "__main__":
