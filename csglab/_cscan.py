@@ -22,6 +22,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+from collections.abc import Sequence
 from pathlib import Path
 
 import torch
@@ -88,31 +89,44 @@ static inline void add_grad(double *g, int K, int F, int k, float gphi, const fl
     g[(int64_t)K * F * 4 + k] += dd / dk;
 }
 
-int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int K, int F, int kpos,
-             const float *nrm, const float *bias, const float *delta, const float *ctr,
-             float sigma, int G, float tau, int neg_guide, int carve, float split, int nthreads,
-             int32_t *arg_pos, float *sum_pos, int32_t *arg_neg, float *sum_neg,
+/* S primitive sets over the same points (an ensemble's models on one frame): set s has set_k[s]
+   primitives, its set_kpos[s] positives first; nrm, bias, delta, ctr, the top / nearest lists hold the
+   sets one after the other. Per thread: vals 5 per set, grads 4 R_s per set one after the other (R_s =
+   GRAD_SIZE(set_k[s], F)). The per-point outputs (arg_pos ... sum_neg) are written for S = 1 only. */
+int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int S, const int *set_k,
+             const int *set_kpos, int F, const float *nrm_all, const float *bias_all, const float *delta_all,
+             const float *ctr_all, float sigma, int G, float tau, int neg_guide, int carve, float split,
+             int nthreads, int32_t *arg_pos, float *sum_pos, int32_t *arg_neg, float *sum_neg,
              float *topv, int32_t *topi, float *locv, int32_t *loci, double *vals, double *grads) {
     if (F > FMAX) return -1;
     int nblocks = (n + LANES - 1) / LANES;
-    int64_t R = GRAD_SIZE(K, F);
+    int64_t *koff = malloc(sizeof(int64_t) * (S + 1)), *roff = malloc(sizeof(int64_t) * (S + 1));
+    if (!koff || !roff) { free(koff); free(roff); return -2; }
+    int Kmax = 1;
+    koff[0] = roff[0] = 0;
+    for (int s = 0; s < S; s++) {
+        koff[s + 1] = koff[s] + set_k[s]; roff[s + 1] = roff[s] + GRAD_SIZE(set_k[s], F);
+        Kmax = set_k[s] > Kmax ? set_k[s] : Kmax;
+    }
+    int64_t Kall = koff[S], Rall = roff[S];
     int failed = 0;
     #pragma omp parallel num_threads(nthreads)
     {
         FTZ_ON();
         int t = omp_get_thread_num();
-        float *tv = topv + (int64_t)t * K * G; int32_t *ti = topi + (int64_t)t * K * G;
-        float *lv = locv + (int64_t)t * K; int32_t *li = loci + (int64_t)t * K;
-        double *val = vals + 5 * t;            /* free SSE, surface SSE, overlap+, overlap-, hidden */
-        double *gs = grads + 4 * R * t;        /* gradients of: free SSE, surface SSE, overlap, hidden */
-        for (int j = 0; j < K * G; j++) { tv[j] = FLT_MAX; ti[j] = -1; }
-        for (int k = 0; k < K; k++) { lv[k] = FLT_MAX; li[k] = -1; }
-        for (int j = 0; j < 5; j++) val[j] = 0.0;
-        for (int64_t j = 0; j < 4 * R; j++) gs[j] = 0.0;
-        /* per block of LANES points and every primitive k: halfspaces H, softmax weights W, phi, C, dC */
-        float *H = malloc(sizeof(float) * K * F * LANES), *W = malloc(sizeof(float) * K * F * LANES);
-        float *PHI = malloc(sizeof(float) * K * LANES), *CK = malloc(sizeof(float) * K * LANES);
-        float *DC = malloc(sizeof(float) * K * LANES), *SINV = malloc(sizeof(float) * K * LANES);
+        float *tv_all = topv + t * Kall * G; int32_t *ti_all = topi + t * Kall * G;
+        float *lv_all = locv + t * Kall; int32_t *li_all = loci + t * Kall;
+        double *val_all = vals + 5 * S * t;    /* per set: free SSE, surface SSE, overlap+-, hidden */
+        double *gs_all = grads + 4 * Rall * t; /* per set, gradients of: free, surface SSE, overlap, hidden */
+        for (int64_t j = 0; j < Kall * G; j++) { tv_all[j] = FLT_MAX; ti_all[j] = -1; }
+        for (int64_t k = 0; k < Kall; k++) { lv_all[k] = FLT_MAX; li_all[k] = -1; }
+        for (int j = 0; j < 5 * S; j++) val_all[j] = 0.0;
+        for (int64_t j = 0; j < 4 * Rall; j++) gs_all[j] = 0.0;
+        /* per block of LANES points and every primitive k of a set: halfspaces H, softmax weights W, phi,
+           C, dC, 1 / sum of W */
+        float *H = malloc(sizeof(float) * Kmax * F * LANES), *W = malloc(sizeof(float) * Kmax * F * LANES);
+        float *PHI = malloc(sizeof(float) * Kmax * LANES), *CK = malloc(sizeof(float) * Kmax * LANES);
+        float *DC = malloc(sizeof(float) * Kmax * LANES), *SINV = malloc(sizeof(float) * Kmax * LANES);
         if (!H || !W || !PHI || !CK || !DC || !SINV) {
             #pragma omp atomic write
             failed = 1;
@@ -126,17 +140,12 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
             int base = blk * LANES;
             int nl = n - base < LANES ? n - base : LANES;
             float lox = FLT_MAX, loy = FLT_MAX, loz = FLT_MAX, hix = -FLT_MAX, hiy = -FLT_MAX, hiz = -FLT_MAX;
-            int guide_pos = 0, guide_neg = 0;
+            int guide_pos = 0;
             for (int l = 0; l < LANES; l++) {
                 int p = base + (l < nl ? l : 0);
                 x[l] = pts[3 * p]; y[l] = pts[3 * p + 1]; z[l] = pts[3 * p + 2];
-                bp[l] = FLT_MAX; bn[l] = FLT_MAX; sp[l] = 0.f; sn[l] = 0.f; ap[l] = 0; an[l] = kpos;
-                /* padding lanes (l >= nl) never guide */
-                /* negatives' guide points (neg_guide): 0 free (y = 0), 1 occupied (y = 1), 2 free points
-                   the positives cover (O+ > 1/2: set below, once the positives are scanned) */
-                gp[l] = l < nl && lab[p] > 0.5f;
-                gn[l] = l < nl && (neg_guide == 1 ? lab[p] > 0.5f : neg_guide == 0 && lab[p] <= 0.5f);
-                guide_pos |= gp[l] > 0.5f; guide_neg |= gn[l] > 0.5f;
+                gp[l] = l < nl && lab[p] > 0.5f;  /* padding lanes (l >= nl) never guide */
+                guide_pos |= gp[l] > 0.5f;
                 lox = x[l] < lox ? x[l] : lox; hix = x[l] > hix ? x[l] : hix;
                 loy = y[l] < loy ? y[l] : loy; hiy = y[l] > hiy ? y[l] : hiy;
                 loz = z[l] < loz ? z[l] : loz; hiz = z[l] > hiz ? z[l] : hiz;
@@ -145,6 +154,23 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
             float bx = 0.5f * (lox + hix), by = 0.5f * (loy + hiy), bz = 0.5f * (loz + hiz);
             float rb = 0.5f * sqrtf((hix - lox) * (hix - lox) + (hiy - loy) * (hiy - loy)
                                     + (hiz - loz) * (hiz - loz)) * 1.0001f + 1e-6f;
+            for (int q = 0; q < S; q++) {  /* primitive set q */
+            const int K = set_k[q], kpos = set_kpos[q];
+            const int64_t k0 = koff[q], R = GRAD_SIZE(K, F);
+            const float *nrm = nrm_all + k0 * F * 3, *bias = bias_all + k0 * F, *delta = delta_all + k0;
+            const float *ctr = ctr_all + 3 * k0;
+            float *tv = tv_all + k0 * G, *lv = lv_all + k0;
+            int32_t *ti = ti_all + k0 * G, *li = li_all + k0;
+            double *val = val_all + 5 * q, *gs = gs_all + 4 * roff[q];
+            int guide_neg = 0;
+            for (int l = 0; l < LANES; l++) {
+                bp[l] = FLT_MAX; bn[l] = FLT_MAX; sp[l] = 0.f; sn[l] = 0.f; ap[l] = 0; an[l] = kpos;
+                /* negatives' guide points (neg_guide): 0 free (y = 0), 1 occupied (y = 1), 2 free points
+                   the positives cover (O+ > 1/2: set below, once the positives are scanned) */
+                float yl = lab[base + l];
+                gn[l] = l < nl && (neg_guide == 1 ? yl > 0.5f : neg_guide == 0 && yl <= 0.5f);
+                guide_neg |= gn[l] > 0.5f;
+            }
             /* pass 1: every primitive; keep arg-min phi, sum C, guidance, nearest */
             for (int k = 0; k < K; k++) {
                 if (k == kpos && neg_guide == 2 && kpos > 0) {
@@ -343,14 +369,17 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
                     g[(int64_t)K * F * 4 + k] += gdk / delta[k];
                 }
             }
-            for (int l = 0; l < nl; l++) {
-                arg_pos[base + l] = ap[l]; sum_pos[base + l] = sp[l];
-                arg_neg[base + l] = K > kpos ? an[l] : -1; sum_neg[base + l] = sn[l];
-            }
+            if (S == 1)
+                for (int l = 0; l < nl; l++) {
+                    arg_pos[base + l] = ap[l]; sum_pos[base + l] = sp[l];
+                    arg_neg[base + l] = K > kpos ? an[l] : -1; sum_neg[base + l] = sn[l];
+                }
+            }  /* sets */
         }
         free(H); free(W); free(PHI); free(CK); free(DC); free(SINV);
         FTZ_OFF();
     }
+    free(koff); free(roff);
     return failed ? -2 : 0;
 }
 
@@ -453,40 +482,55 @@ def ptr(t: torch.Tensor) -> ctypes.c_void_p:
 
 
 def scan(points: torch.Tensor, labels: torch.Tensor, free: torch.Tensor, normals: torch.Tensor,
-         bias: torch.Tensor, delta: torch.Tensor, center: torch.Tensor, k_pos: int, sigma: float, g: int,
-         tau: float, neg_guide: int = 0, carve: int = 0, split: float = 0.0) -> dict[str, torch.Tensor]:
-    """Run the kernel on CPU tensors of one primitive set: points (N, 3), labels (N,), free (N,) bool,
-    normals (K, f, 3), bias (K, f), delta (K,), center (K, 3). Returns a dict of arg_pos, sum_pos,
-    arg_neg, sum_neg (N,), top_val / top_idx (T, K, G), loc_val / loc_idx (T, K) per thread, and,
-    summed over the threads, ``values`` (5,) = (Σ_free (O − y)², Σ_surface (O − y)², Σ relu(S+ − τ)²,
-    Σ relu(S− − τ)², Σ hidden O+²) and ``grads`` (4, R): the gradients of the first two, of the overlap
-    sum and of the hidden sum with respect to [normals (K·f·3) | bias (K·f) | delta (K)].
+         bias: torch.Tensor, delta: torch.Tensor, center: torch.Tensor, k_pos: int | Sequence[int],
+         sigma: float, g: int, tau: float, neg_guide: int = 0, carve: int = 0, split: float = 0.0,
+         sizes: Sequence[int] | None = None) -> dict:
+    """Run the kernel on CPU tensors: points (N, 3), labels (N,), free (N,) bool, and S primitive sets
+    one after the other in normals (K, f, 3), bias (K, f), delta (K,), center (K, 3): ``sizes`` gives
+    each set's number of primitives (default: one set of all K) and ``k_pos`` its positives (an int
+    for one set). Returns a dict of top_val / top_idx (T, K, G), loc_val / loc_idx (T, K) per thread,
+    and, summed over the threads, ``values`` (S, 5) = per set (Σ_free (O − y)², Σ_surface (O − y)²,
+    Σ relu(S+ − τ)², Σ relu(S− − τ)², Σ hidden O+²) and ``grads``, per set a (4, R_s) tensor: the
+    gradients of the first two, of the overlap sum and of the hidden sum with respect to the set's
+    [normals (K_s·f·3) | bias (K_s·f) | delta (K_s)]. For one set, values (5,) and grads (4, R), plus
+    arg_pos, sum_pos, arg_neg, sum_neg (N,).
     ``neg_guide``: the negatives' guide points, 0 free (y = 0), 1 occupied, 2 free with O+ > ½;
     ``carve``: 0 O = relu(O+ − O−), 1 O = O+·(1 − O−); ``split`` s: the positives' sample-loss gradient
     is (1 − s) of the joint one plus s of their own error's (`csglab.losses.LossWeights.split`)."""
     lib = load()
     assert lib is not None
     n, (k, f) = points.shape[0], bias.shape
+    one = sizes is None
+    sizes = [k] if one else [int(x) for x in sizes]
+    kpos = [int(k_pos)] if isinstance(k_pos, int) else [int(x) for x in k_pos]
+    if sum(sizes) != k or len(kpos) != len(sizes) or not all(0 <= a <= b for a, b in zip(kpos, sizes)):
+        raise ValueError(f"sets of sizes {sizes} with {kpos} positives do not match {k} primitives")
     threads = max(1, torch.get_num_threads())
     c = [t.detach().to(torch.float32).contiguous()
          for t in (points, labels, free, normals, bias, delta, center)]
     i32, f64 = dict(dtype=torch.int32), dict(dtype=torch.float64)
-    r = k * f * 4 + k
-    out = dict(arg_pos=torch.empty(n, **i32), sum_pos=torch.empty(n), arg_neg=torch.empty(n, **i32),
-               sum_neg=torch.empty(n), top_val=torch.empty(threads, k, g),
-               top_idx=torch.empty(threads, k, g, **i32),
+    r = [q * f * 4 + q for q in sizes]
+    per_point = {name: torch.empty(n if one else 0, **(i32 if name.startswith("arg") else {}))
+                 for name in ("arg_pos", "sum_pos", "arg_neg", "sum_neg")}
+    out = dict(**per_point, top_val=torch.empty(threads, k, g), top_idx=torch.empty(threads, k, g, **i32),
                loc_val=torch.empty(threads, k), loc_idx=torch.empty(threads, k, **i32),
-               values=torch.empty(threads, 5, **f64), grads=torch.empty(threads, 4, r, **f64))
-    rc = lib.csg_scan(ctypes.c_int(n), *(ptr(t) for t in c[:3]), ctypes.c_int(k), ctypes.c_int(f),
-                      ctypes.c_int(k_pos), *(ptr(t) for t in c[3:]), ctypes.c_float(sigma), ctypes.c_int(g),
-                      ctypes.c_float(tau), ctypes.c_int(neg_guide), ctypes.c_int(carve),
-                      ctypes.c_float(split),
-                      ctypes.c_int(threads), *(ptr(t) for t in out.values()))
+               values=torch.empty(threads, len(sizes), 5, **f64),
+               grads=torch.empty(threads, 4 * sum(r), **f64))
+    set_k, set_kpos = torch.tensor(sizes, **i32), torch.tensor(kpos, **i32)
+    rc = lib.csg_scan(ctypes.c_int(n), *(ptr(t) for t in c[:3]), ctypes.c_int(len(sizes)), ptr(set_k),
+                      ptr(set_kpos), ctypes.c_int(f), *(ptr(t) for t in c[3:]), ctypes.c_float(sigma),
+                      ctypes.c_int(g), ctypes.c_float(tau), ctypes.c_int(neg_guide), ctypes.c_int(carve),
+                      ctypes.c_float(split), ctypes.c_int(threads), *(ptr(t) for t in out.values()))
     if rc == -1:
         raise ValueError(f"the C scan kernel supports at most 64 faces, got {f}")
     if rc != 0:
         raise MemoryError("the C scan kernel could not allocate its work buffers")
-    out["values"], out["grads"] = out["values"].sum(0), out["grads"].sum(0)
+    values = out["values"].sum(0)
+    grads = [gq.reshape(4, -1) for gq in out["grads"].sum(0).split([4 * x for x in r])]
+    out["values"], out["grads"] = (values[0], grads[0]) if one else (values, grads)
+    if not one:
+        for name in per_point:
+            del out[name]
     return out
 
 

@@ -141,19 +141,21 @@ class Scan:
 
 
 class _Precomputed(torch.autograd.Function):
-    """Values (T,) whose gradients with respect to (normals, bias, delta) the C kernel computed:
-    g_normals (T, K, f, 3), g_bias (T, K, f), g_delta (T, K)."""
+    """Values (S, T) of S primitive sets whose gradients with respect to (normals, bias, delta) of all
+    their K primitives the C kernel computed: g_normals (T, K, f, 3), g_bias (T, K, f), g_delta (T, K),
+    primitive k belonging to set owner[k]."""
 
     @staticmethod
-    def forward(ctx, value, g_normals, g_bias, g_delta, normals, bias, delta):  # noqa: D102
-        ctx.save_for_backward(g_normals, g_bias, g_delta)
+    def forward(ctx, value, owner, g_normals, g_bias, g_delta, normals, bias, delta):  # noqa: D102
+        ctx.save_for_backward(owner, g_normals, g_bias, g_delta)
         return value.clone()
 
     @staticmethod
     def backward(ctx, grad):  # noqa: D102
-        g_normals, g_bias, g_delta = ctx.saved_tensors
-        return (None, None, None, None, torch.tensordot(grad, g_normals, 1), torch.tensordot(grad, g_bias, 1),
-                torch.tensordot(grad, g_delta, 1))
+        owner, g_normals, g_bias, g_delta = ctx.saved_tensors
+        wk = grad[owner]  # (K, T): each primitive's share of its own set's terms
+        return (None, None, None, None, None, torch.einsum("kt,tkfd->kfd", wk, g_normals),
+                torch.einsum("kt,tkf->kf", wk, g_bias), torch.einsum("kt,tk->k", wk, g_delta))
 
 
 def _phi(normals: Tensor, bias: Tensor, delta: Tensor, x: Tensor) -> Tensor:
@@ -205,6 +207,26 @@ def _scan_torch(points: Tensor, labels: Tensor, free: Tensor, normals: Tensor, b
     return Scan(arg_pos, sum_pos, arg_neg, sum_neg, top, nearest)
 
 
+def _merge_threads(o: dict, g: int) -> tuple[Tensor, Tensor]:
+    """The kernel's per-thread top-G and nearest lists merged: top (K, G), nearest (K,) (−1: none)."""
+    k = o["top_val"].shape[1]
+    tv = o["top_val"].permute(1, 0, 2).reshape(k, -1)
+    ti = o["top_idx"].permute(1, 0, 2).reshape(k, -1).long()
+    v, j = tv.topk(g, dim=1, largest=False)
+    top = torch.where(v < 3e38, ti.gather(1, j), -1)
+    lv_min, lj = o["loc_val"].min(0)
+    nearest = torch.where(lv_min < 3e38, o["loc_idx"].long().gather(0, lj[None])[0], -1)
+    return top, nearest
+
+
+def _split_grads(grads: list[Tensor], sizes: list[int], f: int, dtype: torch.dtype) -> tuple[Tensor, ...]:
+    """Per-set kernel gradients (4, R_s) as (4, K, f, 3), (4, K, f), (4, K) over all sets' K primitives."""
+    grads = [g.to(dtype) for g in grads]
+    parts = [(g[:, :q * f * 3].reshape(4, q, f, 3), g[:, q * f * 3:q * f * 4].reshape(4, q, f),
+              g[:, q * f * 4:]) for g, q in zip(grads, sizes, strict=True)]
+    return tuple(torch.cat(x, 1) for x in zip(*parts, strict=True))
+
+
 def _scan_c(points: Tensor, labels: Tensor, free: Tensor, normals: Tensor, bias: Tensor, delta: Tensor,
             center: Tensor, k_pos: int, sigma: float, g: int, tau: float, neg_guide: int = 0,
             carve: int = 0, split: float = 0.0) -> Scan:
@@ -212,17 +234,10 @@ def _scan_c(points: Tensor, labels: Tensor, free: Tensor, normals: Tensor, bias:
     o = _cscan.scan(points, labels, free, normals, bias, delta, center, k_pos, sigma, g, tau,
                     neg_guide, carve, split)
     k, f = bias.shape
-    tv = o["top_val"].permute(1, 0, 2).reshape(k, -1)
-    ti = o["top_idx"].permute(1, 0, 2).reshape(k, -1).long()
-    v, j = tv.topk(g, dim=1, largest=False)
-    top = torch.where(v < 3e38, ti.gather(1, j), -1)
-    lv_min, lj = o["loc_val"].min(0)
-    nearest = torch.where(lv_min < 3e38, o["loc_idx"].long().gather(0, lj[None])[0], -1)
-    g_ = o["grads"].to(normals.dtype)  # (4, R): the gradients of the four fused sums
-    grads = (g_[:, :k * f * 3].reshape(4, k, f, 3), g_[:, k * f * 3:k * f * 4].reshape(4, k, f),
-             g_[:, k * f * 4:])
+    top, nearest = _merge_threads(o, g)
+    grads = _split_grads([o["grads"]], [k], f, normals.dtype)
     return Scan(o["arg_pos"].long(), o["sum_pos"], o["arg_neg"].long(), o["sum_neg"], top, nearest,
-                {"values": o["values"].to(normals.dtype), "grads": grads})
+                {"values": o["values"][None].to(normals.dtype), "grads": grads})
 
 
 def scan(prims: Primitives, points: Tensor, labels: Tensor, free: Tensor, weights: LossWeights | None = None,
@@ -270,23 +285,48 @@ def _masked_mean(v: Tensor, mask: Tensor) -> Tensor:
     return (v * mask).sum() / mask.sum().clamp(min=1)
 
 
+def _fused_terms(fused: dict, normals: Tensor, bias: Tensor, delta: Tensor, owner: Tensor, free: Tensor
+                 ) -> dict[str, Tensor]:
+    """The sample, surface, overlap and hidden terms (S,) of S sets from the C kernel's sums (S, 5) and
+    their gradients (the two overlap sums, positives' and negatives', make one term)."""
+    n_free, n_surf = free.sum().clamp(min=1), (~free).sum().clamp(min=1)
+    n_all = torch.tensor(len(free), device=free.device)
+    count = torch.stack((n_free, n_surf, n_all, n_free)).to(normals.dtype)
+    v = fused["values"]
+    value = torch.stack((v[:, 0], v[:, 1], v[:, 2] + v[:, 3], v[:, 4]), 1) / count
+    g_n, g_b, g_d = (g / count.reshape(-1, *[1] * (g.dim() - 1)) for g in fused["grads"])
+    out = _Precomputed.apply(value, owner, g_n, g_b, g_d, normals, bias, delta)
+    return dict(zip(("sample", "surface", "overlap", "hidden"), out.unbind(1), strict=True))
+
+
+def _aux_terms(normals: Tensor, offsets: Tensor, center: Tensor, bias: Tensor, delta: Tensor, owner: Tensor,
+               is_pos: Tensor, n_sets: int, x: Tensor, top: Tensor, nearest: Tensor, w: LossWeights
+               ) -> dict[str, Tensor]:
+    """The per-primitive terms (S,) of S sets: each a mean over a set's positives plus a mean over its
+    negatives, Σ_k ω_k t_k with ω_k = 1/K+ on the positives and 1/K− on the negatives of set owner[k]."""
+    group = owner * 2 + (~is_pos)
+    omega = (1.0 / torch.bincount(group, minlength=2 * n_sets).clamp(min=1).to(x.dtype))[group]
+    ok = top >= 0
+    phi = _phi(normals[:, None], bias[:, None], delta[:, None], x[top.clamp(min=0)])  # (K, G)
+    miss = 1 - indicator(phi, w.sigma) if w.guidance_form == "cvxnet" else torch.relu(phi)
+    per_k = torch.stack((
+        offsets.square().mean(-1),                                            # unique
+        (miss.square() * ok).sum(1) / ok.sum(1).clamp(min=1),                 # guidance
+        (center - x[nearest.clamp(min=0)]).square().sum(-1) * (nearest >= 0),  # localisation
+        (1 - normals.square().amax(-1)).mean(-1)), 1)                         # manhattan
+    aux = torch.zeros(n_sets, 4, dtype=x.dtype, device=x.device).index_add(0, owner, per_k * omega[:, None])
+    return dict(zip(("unique", "guidance", "localisation", "manhattan"), aux.unbind(1), strict=True))
+
+
 def _set_terms(normals: Tensor, offsets: Tensor, center: Tensor, delta: Tensor, k_pos: int,
                x: Tensor, y: Tensor, free: Tensor, sc: Scan, w: LossWeights) -> dict[str, Tensor]:
     """All terms for one primitive set (differentiable in its parameters), from its scan."""
     k = center.shape[0]
     bias = face_bias(normals, offsets, center)
     n = x.shape[0]
-
-    n_free = free.sum().clamp(min=1)
+    owner = torch.zeros(k, dtype=torch.long, device=x.device)
     if sc.fused is not None:  # the C kernel's values and exact gradients (csglab._cscan)
-        n_surf = (~free).sum().clamp(min=1)
-        # free SSE, surface SSE, overlap+, overlap-, hidden; the two overlap sums make one term
-        count = torch.stack((n_free, n_surf, torch.tensor(n, device=x.device), n_free)).to(x.dtype)
-        v = sc.fused["values"]
-        value = torch.stack((v[0], v[1], v[2] + v[3], v[4])) / count
-        g_n, g_b, g_d = (g / count.reshape(-1, *[1] * (g.dim() - 1)) for g in sc.fused["grads"])
-        fused = _Precomputed.apply(value, g_n, g_b, g_d, normals, bias, delta)
-        terms = dict(zip(("sample", "surface", "overlap", "hidden"), fused.unbind(), strict=True))
+        terms = {t: v[0] for t, v in _fused_terms(sc.fused, normals, bias, delta, owner, free).items()}
     else:
         def winner_c(arg: Tensor) -> Tensor:
             return indicator(_phi(normals[arg], bias[arg], delta[arg], x), w.sigma)
@@ -295,7 +335,8 @@ def _set_terms(normals: Tensor, offsets: Tensor, center: Tensor, delta: Tensor, 
         occ, hidden, fix = c_pos, c_pos.sum() * 0, 0
         if k > k_pos:
             c_neg = winner_c(sc.arg_neg)
-            hidden = (c_pos.square() * (free & (y <= 0.5) & (c_neg.detach() > 0.5))).sum() / n_free
+            under = free & (y <= 0.5) & (c_neg.detach() > 0.5)  # free space a negative hides
+            hidden = (c_pos.square() * under).sum() / free.sum().clamp(min=1)
             occ, fix = carved(c_pos, c_neg, y, w)  # O, and the split's zero-valued correction
         err = (occ - y).square() + fix
         terms = {"sample": _masked_mean(err, free), "surface": _masked_mean(err, ~free), "hidden": hidden}
@@ -306,22 +347,40 @@ def _set_terms(normals: Tensor, offsets: Tensor, center: Tensor, delta: Tensor, 
             c = indicator(lse(h, delta[sl]), w.sigma)
             overlap.append(torch.relu(c.sum(1) - w.tau).square().sum() / n)
         terms["overlap"] = overlap[0] + overlap[1]
-
-    # Per-primitive auxiliary terms, each a mean over the positives plus a mean over the negatives:
-    # Σ_k ω_k t_k with ω_k = 1/K+ on the positives and 1/K− on the negatives.
     is_pos = torch.arange(k, device=x.device) < k_pos
-    omega = torch.where(is_pos, 1.0 / max(k_pos, 1), 1.0 / max(k - k_pos, 1)).to(x.dtype)
-    top, ok = sc.top, sc.top >= 0
-    phi = _phi(normals[:, None], bias[:, None], delta[:, None], x[top.clamp(min=0)])  # (K, G)
-    miss = 1 - indicator(phi, w.sigma) if w.guidance_form == "cvxnet" else torch.relu(phi)
-    near = sc.nearest
-    per_k = torch.stack((
-        offsets.square().mean(-1),                                            # unique
-        (miss.square() * ok).sum(1) / ok.sum(1).clamp(min=1),                 # guidance
-        (center - x[near.clamp(min=0)]).square().sum(-1) * (near >= 0),       # localisation
-        (1 - normals.square().amax(-1)).mean(-1)))                            # manhattan
-    aux = per_k @ omega
-    terms.update(zip(("unique", "guidance", "localisation", "manhattan"), aux.unbind(), strict=True))
+    aux = _aux_terms(normals, offsets, center, bias, delta, owner, is_pos, 1, x, sc.top, sc.nearest, w)
+    terms.update({t: v[0] for t, v in aux.items()})
+    return terms
+
+
+def loss_terms_sets(sets: list[Primitives], points: Tensor, labels: Tensor, kind: Tensor,
+                    weights: LossWeights | None = None) -> dict[str, Tensor]:
+    """The loss terms of S unbatched primitive sets with the same number of faces on the same checked
+    samples (points (N, 3) float32 on the CPU), each term (S,): one pass of the C kernel over the points
+    for all the sets (an ensemble's models on one frame). Set s's terms equal `loss_terms` of set s
+    alone and depend only on its parameters. Needs the C kernel (`csglab._cscan.load`)."""
+    w = weights or LossWeights()
+    if not sets or any(p.batch_shape or p.faces != sets[0].faces for p in sets):
+        raise ValueError("loss_terms_sets needs unbatched primitive sets with one number of faces")
+    if _cscan.load() is None or points.device.type != "cpu":
+        raise ValueError("loss_terms_sets runs on the CPU with the C scan kernel")
+    normals, offsets, center, delta = (torch.cat([getattr(p, a) for p in sets])
+                                       for a in ("normals", "offsets", "center", "sharpness"))
+    sizes = [p.k_total for p in sets]
+    owner = torch.repeat_interleave(torch.arange(len(sets)), torch.tensor(sizes))
+    is_pos = torch.cat([torch.arange(p.k_total) < p.k_pos for p in sets])
+    bias = face_bias(normals, offsets, center)
+    free = kind == KIND_FREE
+    o = _cscan.scan(points, labels, free, normals.detach(), bias.detach(), delta.detach(), center.detach(),
+                    [p.k_pos for p in sets], float(w.sigma), w.guidance_k, float(w.tau),
+                    NEG_GUIDES.index(w.neg_guide), CARVES.index(w.carve), float(w.split), sizes=sizes)
+    top, nearest = _merge_threads(o, w.guidance_k)
+    fused = {"values": o["values"].to(normals.dtype),
+             "grads": _split_grads(o["grads"], sizes, sets[0].faces, normals.dtype)}
+    terms = _fused_terms(fused, normals, bias, delta, owner, free)
+    terms.update(_aux_terms(normals, offsets, center, bias, delta, owner, is_pos, len(sets), points, top,
+                            nearest, w))
+    terms["total"] = w.total(terms)
     return terms
 
 

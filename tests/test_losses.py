@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from csglab import _cscan
-from csglab.losses import TERMS, LossWeights, loss_terms
+from csglab.losses import TERMS, LossWeights, loss_terms, loss_terms_sets
 from csglab.primitives import Primitives
 from csglab.scratch import reference_terms
 
@@ -144,6 +144,26 @@ def test_batched_terms_equal_separate_sets():
     per_set = loss_terms(Primitives.stack([p, q]), torch.stack([x, x.flip(0)]), torch.stack([y, y.flip(0)]),
                          torch.stack([kind, kind.flip(0)]))
     assert float(per_set["total"][1]) == pytest.approx(float(loss_terms(q, x, y, kind)["total"]), rel=1e-5)
+
+
+@pytest.mark.skipif("c" not in BACKENDS, reason="needs the C kernel")
+def test_sets_in_one_scan_equal_each_set_alone():
+    """An ensemble's sets of different sizes (with and without negatives) in one kernel pass: every
+    term and every set's gradient equal the set's own `loss_terms` (values to 1e-6, gradients 1e-5)."""
+    _, x, y, kind = _problem(n=3000)
+    shapes = ((8, 3), (5, 0), (12, 4))
+    sets = [Primitives.random(kt, kn, 6, seed=kt + kn, size=(0.1, 0.3)) for kt, kn in shapes]
+    raws = [p.to_flat().requires_grad_(True) for p in sets]
+    decoded = [Primitives.from_flat(r, p.k_total, p.k_neg, p.faces, p.mode) for r, p in zip(raws, sets)]
+    joint = loss_terms_sets(decoded, x, y, kind)
+    joint["total"].sum().backward()
+    for s, (p, raw) in enumerate(zip(sets, raws)):
+        alone, grad = _grads(p, lambda q: loss_terms(q, x, y, kind, backend="c"))
+        for name, v in alone.items():
+            assert float(joint[name][s].detach()) == pytest.approx(v, rel=1e-6, abs=1e-9), name
+        torch.testing.assert_close(raw.grad, grad, rtol=1e-5, atol=1e-7)
+    with pytest.raises(ValueError, match="one number of faces"):
+        loss_terms_sets([sets[0], Primitives.random(4, 1, 12, seed=0)], x, y, kind)
 
 
 def test_bad_inputs():
