@@ -9,8 +9,8 @@
 steps (`csglab.fit.polish` defaults, 1M free-space samples drawn), rendered and scored; S→R's cost is
 its starts + misclassified scoring + one polish, render and score. Prints one JSON object: seconds per
 stage (medians over ``--runs``), S→R and R→S AbsRel and seconds per frame, the process's peak RSS.
-``--grouping``: also times 3 starts of one configuration polished in one batched call against 3
-separate calls (what `polish_grouped` gains from sharing a call). ``--study HxW``: instead, R→S and
+``--grouping``: also times the zoo polished together (`polish_grouped`, one kernel pass per step for
+all models) against one `polish` per model. ``--study HxW``: instead, R→S and
 S→R over all data_samples rooms and the real frame at HxW (mean AbsRel per strategy, per configuration,
 the positives-only R→S, the share of frames won by a model with negatives). Target (issue 12): R→S ≤ 60 s,
 peak memory ≤ 4 GB on the 2-core machine.
@@ -35,18 +35,24 @@ from csglab.fit import random_start  # noqa: E402
 from csglab.sampling import make_samples  # noqa: E402
 
 
-def _grouping(frame, steps: int, config=(24, 8)) -> dict:
+def _grouping(frame, steps: int, configs) -> dict:
+    """The zoo polished together (`polish_grouped`: one kernel pass per step for every model) against
+    one `polish` per model, same starts, same seed, in one run."""
+    from csglab.fit import polish
+
     s = make_samples(frame, seed=0)
-    starts = [random_start(*config, seed=i, samples=s) for i in range(3)]
+    starts = [random_start(c.k_total, c.k_neg, c.faces, seed=0, samples=s) for c in configs]
+    polish(starts[0], s, steps=2, progress=False)  # the spatial order of s, computed once, outside both
     t = time.perf_counter()
-    polish_grouped(starts, [s] * 3, steps=steps)
-    batched = time.perf_counter() - t
+    together, _ = polish_grouped(starts, [s] * len(starts), steps=steps)
+    joint = time.perf_counter() - t
     t = time.perf_counter()
-    for p in starts:
-        polish_grouped([p], [s], steps=steps)
+    alone = [polish(p, s, steps=steps, progress=False).primitives for p in starts]
     separate = time.perf_counter() - t
-    return {"config": list(config), "models": 3, "batched_seconds": round(batched, 2),
-            "separate_seconds": round(separate, 2), "speedup": round(separate / batched, 2)}
+    diff = max(float((a.to_flat() - b.to_flat()).abs().max()) for a, b in zip(together, alone, strict=True))
+    return {"models": len(starts), "together_seconds": round(joint, 2),
+            "separate_seconds": round(separate, 2), "speedup": round(separate / joint, 2),
+            "max_parameter_difference": diff}
 
 
 def _study(configs, size: tuple[int, int], steps: int, n_free: int) -> dict:
@@ -131,7 +137,7 @@ def main() -> None:
         "cpu": platform.processor() or platform.machine(),
     }
     if args.grouping:
-        out["grouping"] = _grouping(frame, args.steps)
+        out["grouping"] = _grouping(frame, args.steps, configs)
     print(json.dumps(out))
 
 

@@ -510,7 +510,8 @@ def scan(points: torch.Tensor, labels: torch.Tensor, free: torch.Tensor, normals
          for t in (points, labels, free, normals, bias, delta, center)]
     i32, f64 = dict(dtype=torch.int32), dict(dtype=torch.float64)
     r = [q * f * 4 + q for q in sizes]
-    per_point = {name: torch.empty(n if one else 0, **(i32 if name.startswith("arg") else {}))
+    # the kernel writes the per-point outputs for one set (S = 1)
+    per_point = {name: torch.empty(n if len(sizes) == 1 else 0, **(i32 if name.startswith("arg") else {}))
                  for name in ("arg_pos", "sum_pos", "arg_neg", "sum_neg")}
     out = dict(**per_point, top_val=torch.empty(threads, k, g), top_idx=torch.empty(threads, k, g, **i32),
                loc_val=torch.empty(threads, k), loc_idx=torch.empty(threads, k, **i32),

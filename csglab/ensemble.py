@@ -15,13 +15,10 @@ A configuration's start is its network's prediction when the zoo folder holds a 
 (``ZOO_DIR/k{K}_n{N}_f{F}/checkpoint.pt``, `checkpoint_path`, as written by `csglab.train.train`) and a
 random start (`csglab.fit.random_start`) otherwise; the result's table says which (``start``).
 
-Polishing is batched where `csglab.fit.polish` allows it: the starts of one configuration (one per
-frame when several frames are ensembled) share one call with batch shape (B,). Different
-configurations are separate calls: `polish` batches one (K_total, K−, faces) shape only, and padding a
-small model into a bigger one would change its losses (the auxiliary terms average over primitives
-and the localisation term pulls every pad primitive into the scene), so it would no longer be the
-same fit. `bench/bench_ensemble.py --grouping` measures what batching buys: 3 models of (24, 8) on one
-240×320 frame took 1.22× less time in one call than in three (the shared sampler draw and optimiser step).
+Polishing: the whole zoo on one frame is one descent (`csglab.fit.polish_sets`): every step, one pass
+of the C kernel over that step's samples scores all the models (each its own losses and gradients, so
+each follows exactly the path it would alone; padding a small model into a bigger one instead would
+change its losses). `bench/bench_ensemble.py --grouping` measures it against one `polish` per model.
 
 `ensemble` returns an `EnsembleResult`: the per-model table (a pandas DataFrame), the chosen model
 per frame and strategy, seconds per stage and the process's peak memory. `zoo_figure`, `model_figure`
@@ -207,30 +204,26 @@ def make_starts(frame: RGBDFrame, samples: Samples, configs: Sequence[Config] = 
 
 def polish_grouped(starts: Sequence[Primitives], samples: Sequence[Samples], steps: int = 200,
                    seed: int = 0, progress: Any = None) -> tuple[list[Primitives], list[float]]:
-    """Polish each ``starts[i]`` on ``samples[i]`` (`csglab.fit.polish` with its default losses),
-    starts of one (K_total, K−, faces, mode) sharing one batched call. Returns the polished primitives
-    (CPU) and each model's share of its call's seconds, both in the order of ``starts``. ``progress``:
+    """Polish each ``starts[i]`` on ``samples[i]`` (`csglab.fit.polish` with its default losses), the
+    starts on one frame's samples together (`csglab.fit.polish_sets`: each step scans the points once
+    for all of them; each set follows the path it would follow alone). Returns the polished primitives
+    (CPU) and each model's share of its frame's seconds, both in the order of ``starts``. ``progress``:
     a tqdm bar advanced by one per model."""
-    from csglab.fit import polish
+    from csglab.fit import polish_sets
 
     if len(starts) != len(samples):
         raise ValueError(f"{len(starts)} starts but {len(samples)} sample sets")
-    groups: dict[tuple, list[int]] = {}
-    for i, p in enumerate(starts):
+    frames: dict[int, list[int]] = {}
+    for i, (p, s) in enumerate(zip(starts, samples, strict=True)):
         if p.batch_shape:
             raise ValueError(f"polish_grouped takes unbatched starts, got batch shape {p.batch_shape}")
-        groups.setdefault((p.k_total, p.k_neg, p.faces, p.mode), []).append(i)
+        frames.setdefault(id(s), []).append(i)
     out: list[Any] = [None] * len(starts)
     secs = [0.0] * len(starts)
-    for idx in groups.values():
-        batch = Primitives.stack([starts[i] for i in idx]) if len(idx) > 1 else starts[idx[0]]
-        group_samples = [samples[i] for i in idx]
-        same = all(s is group_samples[0] for s in group_samples)
-        arg = group_samples[0] if same or len(idx) == 1 else group_samples
-        fit = polish(batch, arg, steps=steps, seed=seed, progress=False)
-        polished = fit.primitives.to("cpu").unbind() if len(idx) > 1 else [fit.primitives.to("cpu")]
-        for i, p in zip(idx, polished, strict=True):
-            out[i], secs[i] = p, fit.seconds / len(idx)
+    for idx in frames.values():
+        fits = polish_sets([starts[i] for i in idx], samples[idx[0]], steps=steps, seed=seed, progress=False)
+        for i, fit in zip(idx, fits, strict=True):
+            out[i], secs[i] = fit.primitives.to("cpu"), fit.seconds
         if progress is not None:
             progress.update(len(idx))
     return out, secs

@@ -28,7 +28,7 @@ import torch
 from torch import Tensor
 
 from csglab import _cscan
-from csglab.losses import TERMS, LossWeights, checked_loss_terms
+from csglab.losses import TERMS, LossWeights, checked_loss_terms, loss_terms_sets
 from csglab.primitives import Primitives, check_points
 
 
@@ -170,12 +170,7 @@ def polish(primitives: Primitives, samples, steps: int = 200, lr: float = 0.01, 
     every ``metrics_every`` steps. ``frame``: check the samples came from it (`check_frame`).
     Raises ValueError for steps ≤ 0 and when a loss term (or the parameters) stop being finite,
     naming the step and the term. Runs on the primitives' device."""
-    if not isinstance(steps, int) or steps <= 0:
-        raise ValueError(f"steps must be a positive integer, got {steps!r}")
-    if metrics_every is not None and (not isinstance(metrics_every, int) or metrics_every <= 0):
-        raise ValueError(f"metrics_every must be a positive integer, got {metrics_every!r}")
-    if metrics_every is not None and metrics_fn is None:
-        raise ValueError("metrics_every needs a metrics_fn")
+    _check_steps(steps, metrics_every, metrics_fn)
     w = weights or LossWeights()
     batch = primitives.batch_shape
     if len(batch) > 1:
@@ -184,10 +179,87 @@ def polish(primitives: Primitives, samples, steps: int = 200, lr: float = 0.01, 
     if frame is not None:
         for s in many or [samples]:
             check_frame(s, frame)
-    dev = primitives.device
-    samplers = [EpochSampler(s, fraction, seed, dev, primitives.center.dtype) for s in (many or [samples])]
+    samplers = [EpochSampler(s, fraction, seed, primitives.device, primitives.center.dtype)
+                for s in (many or [samples])]
     shape = (primitives.k_total, primitives.k_neg, primitives.faces, primitives.mode)
-    raw = primitives.to_flat().detach().clone().requires_grad_(True)
+
+    def decode(raw: Tensor) -> Primitives:
+        return Primitives.from_flat(raw, *shape)
+
+    def terms_of(prims: Primitives) -> dict[str, Tensor]:
+        drawn = [s.next() for s in samplers]
+        if many is None:
+            return checked_loss_terms(prims, *drawn[0], weights=w, backend=backend)
+        parts = [checked_loss_terms(p, *d, weights=w, backend=backend)
+                 for p, d in zip(prims.unbind(), drawn, strict=True)]
+        return {t: torch.stack([q[t] for q in parts]) for t in (*TERMS, "total")}
+
+    raw, hist, metrics, seconds = _descend(primitives.to_flat(), decode, terms_of, steps, lr, weight_decay,
+                                           progress, metrics_every, metrics_fn)
+    return FitResult(decode(raw), hist, metrics, seconds)
+
+
+def polish_sets(starts: list[Primitives], samples, steps: int = 200, lr: float = 0.01, seed: int = 0,
+                weights: LossWeights | None = None, fraction: float = 0.1, progress: bool | None = None,
+                weight_decay: float = 0.01) -> list[FitResult]:
+    """`polish` of several unbatched primitive sets of any sizes on the same ``samples`` (an ensemble's
+    models on one frame), each exactly as it would be polished alone with this ``seed`` — the same
+    draws, its own AdamW state (element-wise, so one optimiser over the concatenated parameters is
+    the same) — but each step's loss scans the points once for all the sets (`loss_terms_sets`: one C
+    kernel call per number of faces). Without the C kernel (or off the CPU), one `polish` per set.
+    Returns one FitResult per set; its ``seconds`` is the set's share of the wall time."""
+    _check_steps(steps, None, None)
+    if not starts or any(p.batch_shape for p in starts):
+        raise ValueError("polish_sets needs a non-empty list of unbatched primitive sets")
+    if _cscan.load() is None or any(p.device.type != "cpu" or p.center.dtype != torch.float32
+                                    for p in starts):
+        return [polish(p, samples, steps, lr, seed, weights, fraction, progress, weight_decay=weight_decay)
+                for p in starts]
+    w = weights or LossWeights()
+    sampler = EpochSampler(samples, fraction, seed, torch.device("cpu"))
+    flats = [p.to_flat() for p in starts]
+    sizes = [len(f) for f in flats]
+    groups: dict[int, list[int]] = {}
+    for i, p in enumerate(starts):
+        groups.setdefault(p.faces, []).append(i)
+
+    def decode(raw: Tensor) -> list[Primitives]:
+        return [Primitives.from_flat(r, p.k_total, p.k_neg, p.faces, p.mode)
+                for r, p in zip(raw.split(sizes), starts, strict=True)]
+
+    def terms_of(sets: list[Primitives]) -> dict[str, Tensor]:
+        drawn = sampler.next()
+        out = {t: [None] * len(sets) for t in (*TERMS, "total")}
+        for idx in groups.values():
+            part = loss_terms_sets([sets[i] for i in idx], *drawn, weights=w)
+            for t, v in part.items():
+                for j, i in enumerate(idx):
+                    out[t][i] = v[j]
+        return {t: torch.stack(v) for t, v in out.items()}
+
+    raw, hist, _, seconds = _descend(torch.cat(flats), decode, terms_of, steps, lr, weight_decay, progress,
+                                     None, None)
+    share = seconds / len(starts)
+    return [FitResult(p, {t: v[:, i] if v.ndim == 2 else v for t, v in hist.items()}, [], share)
+            for i, p in enumerate(decode(raw))]
+
+
+def _check_steps(steps, metrics_every, metrics_fn) -> None:
+    if not isinstance(steps, int) or steps <= 0:
+        raise ValueError(f"steps must be a positive integer, got {steps!r}")
+    if metrics_every is not None and (not isinstance(metrics_every, int) or metrics_every <= 0):
+        raise ValueError(f"metrics_every must be a positive integer, got {metrics_every!r}")
+    if metrics_every is not None and metrics_fn is None:
+        raise ValueError("metrics_every needs a metrics_fn")
+
+
+def _descend(flat: Tensor, decode: Callable, terms_of: Callable, steps: int, lr: float, weight_decay: float,
+             progress: bool | None, metrics_every: int | None, metrics_fn: Callable | None
+             ) -> tuple[Tensor, dict[str, np.ndarray], list[dict], float]:
+    """The AdamW loop with the paper's schedule over a flat raw parameter vector: ``decode(raw)`` gives
+    what ``terms_of`` scores (a dict of loss terms, each a scalar or one per set, with ``"total"``).
+    Returns the final raw vector (detached), the history, the metrics and the wall time."""
+    raw = flat.detach().clone().requires_grad_(True)
     opt = torch.optim.AdamW([raw], lr=lr, weight_decay=weight_decay)
     names = (*TERMS, "total")
     hist: dict[str, list] = {t: [] for t in (*names, "lr")}
@@ -202,14 +274,7 @@ def polish(primitives: Primitives, samples, steps: int = 200, lr: float = 0.01, 
             rate = lr_at(step, steps, lr)
             for group in opt.param_groups:
                 group["lr"] = rate
-            prims = Primitives.from_flat(raw, *shape)
-            drawn = [s.next() for s in samplers]
-            if many is None:
-                terms = checked_loss_terms(prims, *drawn[0], weights=w, backend=backend)
-            else:
-                parts = [checked_loss_terms(p, *d, weights=w, backend=backend)
-                         for p, d in zip(prims.unbind(), drawn, strict=True)]
-                terms = {t: torch.stack([q[t] for q in parts]) for t in names}
+            terms = terms_of(decode(raw))
             values = torch.stack([terms[t].detach() for t in names]).cpu()
             bad = ~torch.isfinite(values)
             if bool(bad.any()):
@@ -226,11 +291,10 @@ def polish(primitives: Primitives, samples, steps: int = 200, lr: float = 0.01, 
             hist["lr"].append(rate)
             last = step == steps - 1
             if metrics_every is not None and ((step + 1) % metrics_every == 0 or last):
-                metrics.append({"step": step + 1, **metrics_fn(Primitives.from_flat(raw.detach(), *shape))})
+                metrics.append({"step": step + 1, **metrics_fn(decode(raw.detach()))})
             if show and (step % 10 == 0 or last):
                 bar.set_postfix(loss=f"{float(values[-1].sum()):.4f}", refresh=False)
             bar.update(1)
     finally:
         bar.close()
-    final = Primitives.from_flat(raw.detach(), *shape)
-    return FitResult(final, {t: np.asarray(v) for t, v in hist.items()}, metrics, time.perf_counter() - t0)
+    return raw.detach(), {t: np.asarray(v) for t, v in hist.items()}, metrics, time.perf_counter() - t0

@@ -162,3 +162,19 @@ def test_sampler_epochs_longer_than_int16(kernel):
     assert len(start) == 50_001 and bool((start.diff() >= 0).all()) and int(start[-1]) <= n
     ids = sampler.epoch[1][:int(start[-1])].long()
     assert len(ids.unique()) == len(ids)  # disjoint subsets
+
+
+def test_polish_sets_equals_each_polish_alone():
+    """A zoo of sets of different sizes polished together follows, set by set, the path each follows
+    alone with the same seed (same draws, element-wise AdamW): parameters to float rounding."""
+    from csglab.fit import polish_sets
+
+    s = _ball(3000, seed=2)
+    starts = [random_start(kt, kn, 6, seed=1, samples=s) for kt, kn in ((6, 2), (4, 0), (8, 4))]
+    together = polish_sets(starts, s, steps=25)
+    for p, fit in zip(starts, together, strict=True):
+        alone = polish(p, s, steps=25)
+        torch.testing.assert_close(fit.primitives.to_flat(), alone.primitives.to_flat(), rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(fit.history["total"], alone.history["total"], rtol=1e-4)
+    with pytest.raises(ValueError, match="non-empty"):
+        polish_sets([], s)
