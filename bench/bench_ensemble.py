@@ -29,6 +29,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch / the kernel
 import torch  # noqa: E402  (slow every fit many-fold on a busy shared CPU; the Makefile sets the same)
 
 from csglab import _cscan  # noqa: E402
+from csglab.atomic import write_bytes  # noqa: E402
 from csglab.data import load_sample  # noqa: E402
 from csglab.ensemble import ensemble, parse_configs, peak_rss_mb, polish_grouped  # noqa: E402
 from csglab.fit import random_start  # noqa: E402
@@ -55,16 +56,20 @@ def _grouping(frame, steps: int, configs) -> dict:
             "max_parameter_difference": diff}
 
 
-def _study(configs, size: tuple[int, int], steps: int, n_free: int) -> dict:
-    """Issue 12's "must show" at kit scale: R→S and S→R over every data_samples room and the real frame."""
+def _study(configs, size: tuple[int, int], steps: int, n_free: int, zoo_dir=None, table_out=None) -> dict:
+    """Issue 12's "must show" at kit scale: R→S and S→R over every data_samples room and the real frame,
+    from the network starts of ``zoo_dir`` (a `train-zoo` folder) where given, random starts otherwise."""
     from csglab.data import list_samples, load_real_frame
 
     frames = [load_sample(n).resized(size[1], size[0]) for n in list_samples() if n.startswith("room_")]
     real = load_real_frame()
     if real is not None:
         frames.append(real.resized(size[1], size[0]))
-    res = ensemble(frames, configs, strategy="both", steps=steps, n_free=n_free, keep_renderings=False)
+    res = ensemble(frames, configs, strategy="both", zoo_dir=zoo_dir, steps=steps, n_free=n_free,
+                   keep_renderings=False)
     t, ch = res.table, res.choices
+    if table_out:
+        write_bytes(table_out, t.to_csv(index=False).encode())
     pos = t[t.k_neg == 0]
     pos_r2s = pos.loc[pos.groupby("frame").absrel.idxmin()]
     r2s, s2r = ch[ch.strategy == "r2s"], ch[ch.strategy == "s2r"]
@@ -95,6 +100,8 @@ def main() -> None:
     ap.add_argument("--study", metavar="HxW", default=None,
                     help="instead: R→S and S→R over all 24 data_samples rooms + the real frame at this size")
     ap.add_argument("--n-free", type=int, default=1_000_000, help="free-space samples drawn (--study)")
+    ap.add_argument("--zoo", default=None, help="a train-zoo folder: network starts (--study)")
+    ap.add_argument("--per-frame", default=None, help="also write the per-model table here (CSV, --study)")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -103,7 +110,8 @@ def main() -> None:
         from csglab.data import parse_size
 
         print(json.dumps({"benchmark": f"ensemble study, {len(configs)} models",
-                          **_study(configs, parse_size(args.study), args.steps, args.n_free)}))
+                          **_study(configs, parse_size(args.study), args.steps, args.n_free, args.zoo,
+                                   args.per_frame)}))
         return
     frame = load_sample(args.sample)
     if (frame.height, frame.width) != (240, 320):
