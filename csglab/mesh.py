@@ -26,16 +26,16 @@ EXPORT_FORMATS = (".glb", ".obj", ".ply", ".stl")
 
 def polytope_vertices(normals: np.ndarray, offsets: np.ndarray, center: np.ndarray) -> np.ndarray:
     """Vertices of the exact (unsmoothed) polytope {x : n_i·(x − c) + d_i ≤ 0}: every feasible
-    intersection of three face planes. The smoothed primitive lies inside it (Φ ≥ max_i h_i)."""
-    verts = []
-    for i, j, k in itertools.combinations(range(len(offsets)), 3):
-        a = normals[[i, j, k]]
-        if abs(np.linalg.det(a)) < 1e-9:
-            continue
-        x = np.linalg.solve(a, -offsets[[i, j, k]]) + center
-        if np.all(normals @ (x - center) + offsets <= 1e-6):
-            verts.append(x)
-    return np.asarray(verts).reshape(-1, 3)
+    intersection of three face planes (all C(f, 3) triples solved at once, in `itertools.combinations`
+    order). The smoothed primitive lies inside it (Φ ≥ max_i h_i)."""
+    triples = np.asarray(list(itertools.combinations(range(len(offsets)), 3)), dtype=np.int64).reshape(-1, 3)
+    a = normals[triples]  # (T, 3, 3)
+    ok = np.abs(np.linalg.det(a)) >= 1e-9
+    if not ok.any():
+        return np.zeros((0, 3))
+    x = np.linalg.solve(a[ok], -offsets[triples[ok]][..., None])[..., 0] + center
+    inside = np.all((x - center) @ normals.T + offsets <= 1e-6, axis=1)
+    return x[inside].reshape(-1, 3)
 
 
 def positive_vertices(prims: Primitives) -> list[np.ndarray]:
