@@ -55,7 +55,10 @@ def _load(name: str, size: tuple[int, int]):
 
 
 def _settings(args: argparse.Namespace) -> dict:
-    return {"size": list(args.size), "steps": args.steps, "n_free": args.n_free, "seed": args.seed}
+    """What a log line must match to count: the fit settings and the default losses it ran under (a
+    line from an older default loss is not this run's)."""
+    return {"size": list(args.size), "steps": args.steps, "n_free": args.n_free, "seed": args.seed,
+            "weights": asdict(LossWeights())}
 
 
 def _done(log: Path, settings: dict) -> set[tuple[str, str]]:
@@ -80,57 +83,77 @@ def _run_frame(name: str, configs: list[Config], args: argparse.Namespace) -> in
     if not todo:
         return 0
     frame = _load(name, args.size)
-    weights = asdict(LossWeights())
     for c in todo:
         t = time.perf_counter()
         row = faces.sweep([frame], [c], steps=args.steps, seed=args.seed, n_free=args.n_free).table.iloc[0]
         rec = {**{k: (v.item() if hasattr(v, "item") else v) for k, v in row.items()}, "frame": name,
-               **settings, "wall_seconds": time.perf_counter() - t, "weights": weights}
+               **settings, "wall_seconds": time.perf_counter() - t}
         rec = {k: (None if isinstance(v, float) and np.isnan(v) else v) for k, v in rec.items()}
         with open(args.log, "a") as fh:  # one short line per write: appends do not interleave
             fh.write(json.dumps(rec) + "\n")
     return len(todo)
 
 
+def _per_config(s: pd.DataFrame, col: str, digits: int) -> dict:
+    """``{"K_total:K−:faces": mean}`` of one column of `csglab.faces.summary`."""
+    return {f"{r.k_total}:{r.k_neg}:{r.faces}": round(float(getattr(r, col)), digits) for r in s.itertuples()}
+
+
+def _paired(t: pd.DataFrame, k: int, faces_: int, col: str = "absrel") -> dict:
+    """Per K− at (k, faces_): the mean over frames of col(K−) − col(K− = 0) on the same frame and how
+    many frames have col(K−) < col(0) (a lower AbsRel: the negatives help there)."""
+    a = t[(t.faces == faces_) & (t.k_total == k)].pivot(index="frame", columns="k_neg", values=col)
+    return {str(n): {"mean_diff": round(float((a[n] - a[0]).mean()), 5), "wins": int((a[n] < a[0]).sum()),
+                     "of": int(a[n].notna().sum())} for n in a.columns if n != 0}
+
+
 def _report(args: argparse.Namespace, configs: list[Config], seconds: float) -> dict:
     settings = _settings(args)
-    lines = args.log.read_text().splitlines() if args.log.is_file() else []
-    rows = [json.loads(x) for x in lines if x.strip()]
-    t = pd.DataFrame([r for r in rows if all(r.get(k) == v for k, v in settings.items())])
-    names = {c.name for c in configs}
-    if t.empty:
-        return {"bench": "faces", "frames_complete": 0, **settings}
-    t = t[t.config.isin(names)].drop_duplicates(["frame", "config"])
-    complete = [f for f, g in t.groupby("frame") if set(g.config) == names]
-    t = t[t.frame.isin(complete)].astype({"seg_acc": float})
+    t = faces.read_log(args.log, settings, configs) if args.log.is_file() else pd.DataFrame()
+    complete = sorted(t.frame.unique()) if len(t) else []
     out: dict = {"bench": "faces", **settings, "frames_complete": len(complete), "configs": len(configs),
-                 "fits": int(len(t)), "run_seconds": round(seconds, 1)}
+                 "fits": int(len(t)), "run_seconds": round(seconds, 1),
+                 "fit_seconds_total": round(float(t.wall_seconds.sum()), 1) if len(t) else 0.0}
     if not complete:
         return out
     s = faces.summary(t)
-    out["labels_within_bound_every_fit"] = bool((t.n_face_labels <= t.face_label_bound).all())
-    out["mean_labels"] = {f"{r.k_total}:{r.k_neg}:{r.faces}": round(float(r.n_face_labels), 1)
-                          for r in s.itertuples()}
+    within = t.n_face_labels <= t.face_label_bound
+    out["labels_within_bound"] = {"fits": int(within.sum()), "of": int(len(t))}
+    out["mean_labels"] = _per_config(s, "n_face_labels", 1)
     rising = {}
     for (k, f), g in s.groupby(["k_total", "faces"]):
-        v = g.sort_values("k_neg").n_face_labels.to_numpy()
-        rising[f"{k}:{f}f"] = {"strictly_rising": bool(np.all(np.diff(v) > 0)),
-                              "spearman": round(float(pd.Series(v).corr(pd.Series(np.arange(len(v))),
-                                                                         method="spearman")), 3)}
+        g = g.sort_values("k_neg")
+        v = g.n_face_labels.to_numpy()
+        per_frame = t[(t.k_total == k) & (t.faces == f)].groupby("frame").apply(
+            lambda h: h.n_face_labels.corr(h.k_neg, method="spearman"), include_groups=False)
+        rho = pd.Series(v).corr(pd.Series(np.arange(len(v))), method="spearman")
+        rising[f"{k}:{f}f"] = {"k_neg": [int(n) for n in g.k_neg],
+                              "mean_labels": [round(float(x), 1) for x in v],
+                              "strictly_rising": bool(np.all(np.diff(v) > 0)),
+                              "peak_k_neg": int(g.k_neg.iloc[int(np.argmax(v))]),
+                              "spearman_of_means": round(float(rho), 3),
+                              "frames_spearman_positive": int((per_frame > 0).sum()),
+                              "of": int(len(per_frame))}
     out["labels_rise_with_k_neg"] = rising
     out["optimum"] = json.loads(faces.optimum(t).to_json(orient="records"))
-    wins = {}
-    for k in sorted(t[t.faces == 6].k_total.unique()):
-        a = t[(t.faces == 6) & (t.k_total == k)].pivot(index="frame", columns="k_neg", values="absrel")
-        third = int(round(k / 3 / 4)) * 4  # the grid point nearest K_total/3
-        if third in a and third != 0:
-            wins[f"{k}:{third} beats {k}:0"] = round(float((a[third] < a[0]).mean()), 3)
-    out["share_of_frames_third_beats_positives_only"] = wins
+    out["absrel_vs_positives_only"] = {f"{k}:{f}f": _paired(t, k, f) for k, f in
+                                       sorted({(int(r.k_total), int(r.faces)) for r in s.itertuples()})}
+    out["mean_absrel"] = _per_config(s, "absrel", 5)
+    out["mean_seg_acc"] = _per_config(s, "seg_acc", 4)
+    out["mean_pp"], out["mean_pn"] = _per_config(s, "pp", 1), _per_config(s, "pn", 1)
+    paper = {name: {f"{k}:{n}": v for (k, n), v in table.items()}
+             for name, table in faces.PAPER_TABLES.items()}
+    out["paper"] = {"ratio": faces.PAPER_RATIO, "tables": paper,
+                    "laion_r2s_absrel_6": 0.0193, "laion_r2s_absrel_12": 0.0178}
     if (t.faces == 12).any():
         cmp = faces.compare_faces(t)
         out["faces_6_vs_12"] = json.loads(cmp[cmp.k_neg == -1].round(5).to_json(orient="records"))
         out["faces_6_vs_12_per_config"] = json.loads(cmp[cmp.k_neg >= 0].round(5).to_json(orient="records"))
-        out["paper_6_vs_12"] = {"laion_r2s_absrel_6": 0.0193, "laion_r2s_absrel_12": 0.0178}
+        pair = t[t.faces == 6].merge(t[t.faces == 12], on=["frame", "k_total", "k_neg"],
+                                     suffixes=("_6", "_12"))
+        out["faces_12_wins"] = {str(k): {"absrel": int((g.absrel_12 < g.absrel_6).sum()),
+                                         "seg_acc": int((g.seg_acc_12 > g.seg_acc_6).sum()),
+                                         "of": int(len(g))} for k, g in pair.groupby("k_total")}
     out["mean_fit_seconds"] = round(float(t.wall_seconds.mean()), 2)
     return out
 
@@ -145,7 +168,8 @@ def main() -> None:
     ap.add_argument("--faces12", default="12,24", help="K_totals also fitted with 12 faces ('' for none)")
     ap.add_argument("--rooms", type=int, default=24)
     ap.add_argument("--real", action="store_true", help="also the real frame, if present")
-    ap.add_argument("--log", type=Path, default=Path("runs/bench_faces.jsonl"))
+    ap.add_argument("--log", type=Path, default=Path("bench/results/faces_rooms.jsonl"))
+    ap.add_argument("--out", type=Path, default=None, help="also write the report here (JSON)")
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--report", action="store_true", help="only summarise the log")
     args = ap.parse_args()
@@ -164,7 +188,11 @@ def main() -> None:
             os.environ["OMP_NUM_THREADS"] = "1"
             with ProcessPoolExecutor(args.jobs) as pool:
                 list(pool.map(_run_frame, names, [configs] * len(names), [args] * len(names)))
-    print(json.dumps(_report(args, configs, time.perf_counter() - t0)))
+    report = _report(args, configs, time.perf_counter() - t0)
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(report, indent=1) + "\n")
+    print(json.dumps(report))
 
 
 if __name__ == "__main__":

@@ -51,18 +51,18 @@ import torch
 from csglab.csg import max_face_labels
 from csglab.data import RGBDFrame
 from csglab.ensemble import Config, EnsembleResult, check_zoo, ensemble
+from csglab.mesh import polytope_vertices
 from csglab.metrics import _overlap_radius
 from csglab.primitives import Primitives, face_bias
-from csglab.render import bounding_spheres
 
 if TYPE_CHECKING:
     import pandas as pd
     from matplotlib.figure import Figure
 
 __all__ = ["PAPER_RATIO", "PAPER_EXAMPLES", "PAPER_TABLES", "interaction_model", "balanced_k_neg",
-           "sweep_configs", "overlap_matrix", "interactions", "face_table", "FaceStudy", "sweep", "summary",
-           "optimum", "compare_faces", "model_figure", "model_app", "labels_figure", "interactions_figure",
-           "ratio_figure", "fit_figure", "fit_app"]
+           "sweep_configs", "overlap_matrix", "interactions", "face_table", "FaceStudy", "sweep", "read_log",
+           "summary", "optimum", "compare_faces", "model_figure", "model_app", "labels_figure",
+           "interactions_figure", "ratio_figure", "fit_figure", "fit_app"]
 
 PAPER_RATIO = 1 / 3
 """The paper's K−/K_total optimum (supp. "Optimal Ratio of Negative Primitives")."""
@@ -110,24 +110,48 @@ def sweep_configs(k_totals: Sequence[int] = (12, 24, 36), faces: int = 6,
 def overlap_matrix(prims: Primitives, min_radius: float = 1e-6) -> np.ndarray:
     """(K, K) symmetric bool: primitives a and b overlap as sharp polytopes — the largest ball inside
     both, max t s.t. n_i·x + b_i + t ≤ 0 for every face of both, has radius t > ``min_radius`` (the LP of
-    `csglab.metrics.neg_per_pos`). Far pairs are ruled out by bounding spheres first; the diagonal is
-    False."""
+    `csglab.metrics.neg_per_pos`); the diagonal is False.
+
+    Exact shortcuts decide most pairs without the LP (about 1.7 ms each): bounding spheres about the
+    centres (radius: the farthest polytope vertex, `csglab.mesh.polytope_vertices`) rule out far pairs;
+    a face of one polytope with every vertex of the other strictly outside it separates them (no
+    overlap); a witness point x — either centre, their midpoint, or the mean of the vertices of each
+    lying inside the other — with min_i −(n_i·x + b_i) > ``min_radius`` over both sets of faces is the
+    centre of a ball of that radius inside both (overlap). The LP decides the rest. An unbounded
+    polytope (no vertex) is tested against every other by the LP."""
     if not isinstance(prims, Primitives) or prims.batch_shape:
         raise ValueError("overlap_matrix takes one unbatched Primitives set")
     p = prims.detach().to("cpu", torch.float64)
-    normals, bias = p.normals.numpy(), face_bias(p.normals, p.offsets, p.center).numpy()
-    try:
-        centres, radii = (t.numpy().astype(np.float64) for t in bounding_spheres(p._replace(k_neg=0)))
-    except ValueError:  # an unbounded polytope: test every pair
-        centres, radii = p.center.numpy(), np.full(p.k_total, np.inf)
+    normals, centre = p.normals.numpy(), p.center.numpy()
+    bias = face_bias(p.normals, p.offsets, p.center).numpy()
+    verts = [polytope_vertices(n, d, c) for n, d, c in zip(normals, p.offsets.numpy(), centre, strict=True)]
+    radii = np.array([np.linalg.norm(v - c, axis=-1).max() if len(v) else np.inf
+                      for v, c in zip(verts, centre, strict=True)])
     out = np.zeros((p.k_total, p.k_total), dtype=bool)
     for a in range(p.k_total):
         for b in range(a + 1, p.k_total):
-            if np.linalg.norm(centres[a] - centres[b]) > radii[a] + radii[b]:
+            if np.linalg.norm(centre[a] - centre[b]) > radii[a] + radii[b]:
                 continue
-            rows = np.concatenate((normals[a], normals[b])), np.concatenate((bias[a], bias[b]))
-            out[a, b] = out[b, a] = _overlap_radius(*rows) > min_radius
+            out[a, b] = out[b, a] = _overlap(a, b, normals, bias, centre, verts, min_radius)
     return out
+
+
+def _overlap(a: int, b: int, normals: np.ndarray, bias: np.ndarray, centre: np.ndarray,
+             verts: list[np.ndarray], min_radius: float) -> bool:
+    """`overlap_matrix` for one pair: separating face, witness point, else the LP."""
+    n, d = np.concatenate((normals[a], normals[b])), np.concatenate((bias[a], bias[b]))
+    bounded = len(verts[a]) and len(verts[b])
+    if bounded:
+        h_ab, h_ba = verts[b] @ normals[a].T + bias[a], verts[a] @ normals[b].T + bias[b]  # (V, f)
+        if h_ab.min(0).max() > 1e-9 or h_ba.min(0).max() > 1e-9:
+            return False
+    witness = [centre[a], centre[b], (centre[a] + centre[b]) / 2]
+    if bounded:
+        inside = np.concatenate((verts[b][h_ab.max(1) <= 0], verts[a][h_ba.max(1) <= 0]))
+        witness += [inside.mean(0)] if len(inside) else []
+    if (-(np.stack(witness) @ n.T + d)).min(1).max() > min_radius:
+        return True
+    return _overlap_radius(n, d) > min_radius
 
 
 def interactions(prims: Primitives, min_radius: float = 1e-6) -> tuple[int, int]:
@@ -196,6 +220,34 @@ def sweep(frames: RGBDFrame | Sequence[RGBDFrame], configs: Sequence[Config] | N
     fs = [frames] if isinstance(frames, RGBDFrame) else list(frames)
     res = ensemble(fs, configs, strategy="r2s", steps=steps, seed=seed, n_free=n_free, progress=progress)
     return FaceStudy(face_table(res), res, fs)
+
+
+def read_log(path: str | Path, settings: dict | None = None,
+             configs: Sequence[Config] | None = None) -> pd.DataFrame:
+    """A `face_table` from a JSON-lines log of bench/bench_faces.py (one fit a line: its `face_table`
+    row, ``frame`` and its settings): the lines whose keys equal every item of ``settings`` (all lines
+    without it), one per (frame, config), the later line kept; with ``configs``, only those
+    configurations and only the frames that have all of them. A line cut by an interruption is
+    skipped; seg_acc null (no GT labels) becomes NaN."""
+    import pandas as pd
+
+    rows = []
+    for line in Path(path).read_text().splitlines():
+        try:
+            r = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if all(r.get(k) == v for k, v in (settings or {}).items()):
+            rows.append(r)
+    t = pd.DataFrame(rows)
+    if t.empty:
+        return t
+    t = t.drop_duplicates(["frame", "config"], keep="last").astype({"seg_acc": float})
+    if configs is not None:
+        names = {c.name for c in configs}
+        t = t[t.config.isin(names)]
+        t = t[t.frame.isin([f for f, g in t.groupby("frame") if set(g.config) == names])]
+    return t.reset_index(drop=True)
 
 
 def _need(table: pd.DataFrame, cols: Sequence[str]) -> None:

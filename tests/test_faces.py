@@ -3,18 +3,20 @@ its summaries and the pure figure functions behind the sliders."""
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
 import pandas as pd
 import pytest
+import torch
 
 from csglab import faces
 from csglab.csg import max_face_labels
 from csglab.data import load_sample
 from csglab.ensemble import PAPER_ZOO, parse_configs
-from csglab.metrics import neg_per_pos
-from csglab.primitives import Primitives
+from csglab.metrics import _overlap_radius, neg_per_pos
+from csglab.primitives import Primitives, face_bias
 
 
 def test_paper_examples_of_the_bound():
@@ -74,6 +76,28 @@ def test_interactions_split_pp_and_pn_and_match_neg_per_pos():
     assert 0 <= pp <= math.comb(r.k_pos, 2)
 
 
+def _lp_overlaps(prims):
+    """Every pair by the LP alone: the reference for the shortcuts of `faces.overlap_matrix`."""
+    p = prims.detach().to("cpu", torch.float64)
+    n, b = p.normals.numpy(), face_bias(p.normals, p.offsets, p.center).numpy()
+    m = np.zeros((p.k_total, p.k_total), dtype=bool)
+    for i, j in itertools.combinations(range(p.k_total), 2):
+        m[i, j] = m[j, i] = _overlap_radius(np.concatenate((n[i], n[j])), np.concatenate((b[i], b[j]))) > 1e-6
+    return m
+
+
+@pytest.mark.parametrize("faces_", [6, 12])
+def test_overlap_matrix_shortcuts_agree_with_the_lp(faces_):
+    # sets with far, separated, deeply and barely overlapping pairs; every verdict equals the LP's
+    total = 0
+    for seed in range(3):
+        r = Primitives.random(12, 4, faces=faces_, seed=seed, extent=0.3, size=(0.05, 0.2))
+        m = faces.overlap_matrix(r)
+        assert (m == _lp_overlaps(r)).all()
+        total += int(m.sum()) // 2
+    assert 0 < total < 3 * math.comb(12, 2)
+
+
 def test_overlap_matrix_rejects_a_batch():
     with pytest.raises(ValueError, match="unbatched"):
         faces.overlap_matrix(Primitives.random(4, 1, batch=(2,)))
@@ -115,6 +139,26 @@ def test_summary_optimum_compare(study):
         faces.compare_faces(study.table[study.table.faces == 6])
     with pytest.raises(ValueError, match="empty"):
         faces.summary(study.table.iloc[:0])
+
+
+def test_read_log_keeps_matching_complete_frames(study, tmp_path):
+    import json
+
+    rows = study.table.assign(steps=5).to_dict("records")
+    lines = [json.dumps({**r, "seg_acc": None}) for r in rows[:2]]  # an earlier run of two fits
+    lines += [json.dumps(r) for r in rows]
+    lines += [json.dumps({**rows[0], "frame": "other", "steps": 5}), json.dumps({**rows[1], "steps": 9})]
+    path = tmp_path / "log.jsonl"
+    path.write_text("\n".join(lines) + "\n" + lines[-1][:40])  # the last line cut by an interruption
+    t = faces.read_log(path, {"steps": 5})
+    assert len(t) == 5 and set(t.frame) == {study.table.frame[0], "other"}
+    assert t.seg_acc.notna().all()  # the later line of a (frame, config) wins
+    configs = parse_configs("12:0,12:4,12:0:12,12:4:12")
+    done = faces.read_log(path, {"steps": 5}, configs)
+    assert len(done) == 4 and set(done.frame) == {study.table.frame[0]}  # "other" lacks three configs
+    pd.testing.assert_frame_equal(faces.summary(done), faces.summary(study.table.assign(steps=5)),
+                                  check_dtype=False)
+    assert faces.read_log(path, {"steps": 7}).empty
 
 
 def test_fit_figure_shows_count_against_bound(study):
