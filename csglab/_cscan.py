@@ -91,7 +91,7 @@ static inline void add_grad(double *g, int K, int F, int k, float gphi, const fl
 
 /* S primitive sets over the same points (an ensemble's models on one frame): set s has set_k[s]
    primitives, its set_kpos[s] positives first; nrm, bias, delta, ctr, the top / nearest lists hold the
-   sets one after the other. Per thread: vals 5 per set, grads 4 R_s per set one after the other (R_s =
+   sets one after the other. Per thread: vals 6 per set, grads 4 R_s per set one after the other (R_s =
    GRAD_SIZE(set_k[s], F)). The per-point outputs (arg_pos ... sum_neg) are written for S = 1 only. */
 int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int S, const int *set_k,
              const int *set_kpos, int F, const float *nrm_all, const float *bias_all, const float *delta_all,
@@ -116,11 +116,11 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
         int t = omp_get_thread_num();
         float *tv_all = topv + t * Kall * G; int32_t *ti_all = topi + t * Kall * G;
         float *lv_all = locv + t * Kall; int32_t *li_all = loci + t * Kall;
-        double *val_all = vals + 5 * S * t;    /* per set: free SSE, surface SSE, overlap+-, hidden */
+        double *val_all = vals + 6 * S * t;    /* per set: free, surface SSE, overlap+-, hidden, wrong */
         double *gs_all = grads + 4 * Rall * t; /* per set, gradients of: free, surface SSE, overlap, hidden */
         for (int64_t j = 0; j < Kall * G; j++) { tv_all[j] = FLT_MAX; ti_all[j] = -1; }
         for (int64_t k = 0; k < Kall; k++) { lv_all[k] = FLT_MAX; li_all[k] = -1; }
-        for (int j = 0; j < 5 * S; j++) val_all[j] = 0.0;
+        for (int j = 0; j < 6 * S; j++) val_all[j] = 0.0;
         for (int64_t j = 0; j < 4 * Rall; j++) gs_all[j] = 0.0;
         /* per block of LANES points and every primitive k of a set: halfspaces H, softmax weights W, phi,
            C, dC, 1 / sum of W */
@@ -161,7 +161,7 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
             const float *ctr = ctr_all + 3 * k0;
             float *tv = tv_all + k0 * G, *lv = lv_all + k0;
             int32_t *ti = ti_all + k0 * G, *li = li_all + k0;
-            double *val = val_all + 5 * q, *gs = gs_all + 4 * roff[q];
+            double *val = val_all + 6 * q, *gs = gs_all + 4 * roff[q];
             int guide_neg = 0;
             for (int l = 0; l < LANES; l++) {
                 bp[l] = FLT_MAX; bn[l] = FLT_MAX; sp[l] = 0.f; sn[l] = 0.f; ap[l] = 0; an[l] = kpos;
@@ -310,6 +310,7 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
                 float yl = lab[base + l], r = o - yl;
                 int fr = isfree[base + l] > 0.5f;
                 val[fr ? 0 : 1] += (double)r * r;
+                val[5] += (o >= 0.5f) != (yl >= 0.5f);  /* misclassified (S->R's score) */
                 double *g = gs + (fr ? 0 : R);
                 for (int set = 0; set < (K > kpos ? 2 : 1); set++) {
                     int k = set ? kn : kp;
@@ -333,16 +334,16 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
                exact gradient, dL/dphi_k = 2 (S - tau) dC_k/dphi_k, for every k of the set. */
             double *g = gs + 2 * R;
             for (int set = 0; set < 2; set++) {
-                const float *S = set ? sn : sp;
+                const float *Ssum = set ? sn : sp;
                 float on[LANES];
                 int any = 0;
                 for (int l = 0; l < LANES; l++) {
-                    on[l] = (l < nl && S[l] > tau) ? 2.0f * (S[l] - tau) : 0.0f;
+                    on[l] = (l < nl && Ssum[l] > tau) ? 2.0f * (Ssum[l] - tau) : 0.0f;
                     any |= on[l] != 0.f;
                 }
                 if (!any) continue;
                 for (int l = 0; l < nl; l++)
-                    if (S[l] > tau) val[2 + set] += (double)(S[l] - tau) * (S[l] - tau);
+                    if (Ssum[l] > tau) val[2 + set] += (double)(Ssum[l] - tau) * (Ssum[l] - tau);
                 for (int k = set ? kpos : 0; k < (set ? K : kpos); k++) {
                     const float *dc = DC + k * LANES, *phi = PHI + k * LANES, *si = SINV + k * LANES;
                     float gl[LANES];
@@ -489,11 +490,11 @@ def scan(points: torch.Tensor, labels: torch.Tensor, free: torch.Tensor, normals
     one after the other in normals (K, f, 3), bias (K, f), delta (K,), center (K, 3): ``sizes`` gives
     each set's number of primitives (default: one set of all K) and ``k_pos`` its positives (an int
     for one set). Returns a dict of top_val / top_idx (T, K, G), loc_val / loc_idx (T, K) per thread,
-    and, summed over the threads, ``values`` (S, 5) = per set (Σ_free (O − y)², Σ_surface (O − y)²,
-    Σ relu(S+ − τ)², Σ relu(S− − τ)², Σ hidden O+²) and ``grads``, per set a (4, R_s) tensor: the
-    gradients of the first two, of the overlap sum and of the hidden sum with respect to the set's
-    [normals (K_s·f·3) | bias (K_s·f) | delta (K_s)]. For one set, values (5,) and grads (4, R), plus
-    arg_pos, sum_pos, arg_neg, sum_neg (N,).
+    and, summed over the threads, ``values`` (S, 6) = per set (Σ_free (O − y)², Σ_surface (O − y)²,
+    Σ relu(S+ − τ)², Σ relu(S− − τ)², Σ hidden O+², the number of points with (O ≥ ½) ≠ (y ≥ ½)) and
+    ``grads``, per set a (4, R_s) tensor: the gradients of the first two, of the overlap sum and of the
+    hidden sum with respect to the set's [normals (K_s·f·3) | bias (K_s·f) | delta (K_s)]. For one set,
+    values (6,) and grads (4, R), plus arg_pos, sum_pos, arg_neg, sum_neg (N,).
     ``neg_guide``: the negatives' guide points, 0 free (y = 0), 1 occupied, 2 free with O+ > ½;
     ``carve``: 0 O = relu(O+ − O−), 1 O = O+·(1 − O−); ``split`` s: the positives' sample-loss gradient
     is (1 − s) of the joint one plus s of their own error's (`csglab.losses.LossWeights.split`)."""
@@ -515,7 +516,7 @@ def scan(points: torch.Tensor, labels: torch.Tensor, free: torch.Tensor, normals
                  for name in ("arg_pos", "sum_pos", "arg_neg", "sum_neg")}
     out = dict(**per_point, top_val=torch.empty(threads, k, g), top_idx=torch.empty(threads, k, g, **i32),
                loc_val=torch.empty(threads, k), loc_idx=torch.empty(threads, k, **i32),
-               values=torch.empty(threads, len(sizes), 5, **f64),
+               values=torch.empty(threads, len(sizes), 6, **f64),
                grads=torch.empty(threads, 4 * sum(r), **f64))
     set_k, set_kpos = torch.tensor(sizes, **i32), torch.tensor(kpos, **i32)
     rc = lib.csg_scan(ctypes.c_int(n), *(ptr(t) for t in c[:3]), ctypes.c_int(len(sizes)), ptr(set_k),

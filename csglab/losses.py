@@ -287,7 +287,7 @@ def _masked_mean(v: Tensor, mask: Tensor) -> Tensor:
 
 def _fused_terms(fused: dict, normals: Tensor, bias: Tensor, delta: Tensor, owner: Tensor, free: Tensor
                  ) -> dict[str, Tensor]:
-    """The sample, surface, overlap and hidden terms (S,) of S sets from the C kernel's sums (S, 5) and
+    """The sample, surface, overlap and hidden terms (S,) of S sets from the C kernel's sums (S, 6) and
     their gradients (the two overlap sums, positives' and negatives', make one term)."""
     n_free, n_surf = free.sum().clamp(min=1), (~free).sum().clamp(min=1)
     n_all = torch.tensor(len(free), device=free.device)
