@@ -101,10 +101,13 @@ def _per_config(s: pd.DataFrame, col: str, digits: int) -> dict:
 
 def _paired(t: pd.DataFrame, k: int, faces_: int, col: str = "absrel") -> dict:
     """Per K− at (k, faces_): the mean over frames of col(K−) − col(K− = 0) on the same frame and how
-    many frames have col(K−) < col(0) (a lower AbsRel: the negatives help there)."""
+    many frames have col(K−) < col(0) (a lower AbsRel: the negatives help there); ``se`` is the
+    standard error of the mean difference."""
     a = t[(t.faces == faces_) & (t.k_total == k)].pivot(index="frame", columns="k_neg", values=col)
-    return {str(n): {"mean_diff": round(float((a[n] - a[0]).mean()), 5), "wins": int((a[n] < a[0]).sum()),
-                     "of": int(a[n].notna().sum())} for n in a.columns if n != 0}
+    d = a.sub(a[0], axis=0)
+    return {str(n): {"mean_diff": round(float(d[n].mean()), 5),
+                     "se": round(float(d[n].std() / np.sqrt(d[n].count())), 5),
+                     "wins": int((d[n] < 0).sum()), "of": int(d[n].count())} for n in a.columns if n != 0}
 
 
 def _report(args: argparse.Namespace, configs: list[Config], seconds: float) -> dict:
@@ -136,6 +139,10 @@ def _report(args: argparse.Namespace, configs: list[Config], seconds: float) -> 
                               "of": int(len(per_frame))}
     out["labels_rise_with_k_neg"] = rising
     out["optimum"] = json.loads(faces.optimum(t).to_json(orient="records"))
+    spread = faces.optimum_spread(t)
+    out["optimum_share_of_resamples"] = {f"{k}:{f}f": {str(r.k_neg): round(r.share, 3)
+                                                       for r in g.itertuples()}
+                                         for (k, f), g in spread.groupby(["k_total", "faces"])}
     out["absrel_vs_positives_only"] = {f"{k}:{f}f": _paired(t, k, f) for k, f in
                                        sorted({(int(r.k_total), int(r.faces)) for r in s.itertuples()})}
     out["mean_absrel"] = _per_config(s, "absrel", 5)

@@ -61,8 +61,8 @@ if TYPE_CHECKING:
 
 __all__ = ["PAPER_RATIO", "PAPER_EXAMPLES", "PAPER_TABLES", "interaction_model", "balanced_k_neg",
            "sweep_configs", "overlap_matrix", "interactions", "face_table", "FaceStudy", "sweep", "read_log",
-           "summary", "optimum", "compare_faces", "model_figure", "model_app", "labels_figure",
-           "interactions_figure", "ratio_figure", "fit_figure", "fit_app"]
+           "summary", "optimum", "optimum_spread", "compare_faces", "model_figure", "model_app",
+           "labels_figure", "interactions_figure", "ratio_figure", "fit_figure", "fit_app"]
 
 PAPER_RATIO = 1 / 3
 """The paper's K−/K_total optimum (supp. "Optimal Ratio of Negative Primitives")."""
@@ -288,6 +288,28 @@ def optimum(table: pd.DataFrame) -> pd.DataFrame:
                      "balanced_k_neg": balanced_k_neg(int(k)), "paper_ratio": PAPER_RATIO})
     import pandas as pd
 
+    return pd.DataFrame(rows)
+
+
+def optimum_spread(table: pd.DataFrame, resamples: int = 2000, seed: int = 0) -> pd.DataFrame:
+    """How firm the AbsRel optimum of `optimum` is: resample the frames with replacement
+    (``resamples`` times, seeded) and count how often each K− has the lowest mean AbsRel. One row per
+    (k_total, faces, k_neg): ``share`` of resamples it wins, ``ratio`` = K−/K_total. Fits must cover
+    the same frames for every K− of a (k_total, faces) (as a sweep's do)."""
+    _need(table, ("frame", "absrel"))
+    import pandas as pd
+
+    gen = np.random.default_rng(seed)
+    rows = []
+    for (k, f), g in table.groupby(["k_total", "faces"]):
+        a = g.pivot(index="frame", columns="k_neg", values="absrel")
+        if a.isna().any().any():
+            raise ValueError(f"({k}, {f} faces): not every K− was fitted on every frame")
+        pick = gen.integers(0, len(a), size=(resamples, len(a)))
+        best = a.to_numpy()[pick].mean(1).argmin(1)  # (resamples,) column index of the lowest mean
+        share = np.bincount(best, minlength=a.shape[1]) / resamples
+        rows += [{"k_total": int(k), "faces": int(f), "k_neg": int(n), "ratio": int(n) / int(k),
+                  "share": float(v)} for n, v in zip(a.columns, share, strict=True)]
     return pd.DataFrame(rows)
 
 

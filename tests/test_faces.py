@@ -161,6 +161,23 @@ def test_read_log_keeps_matching_complete_frames(study, tmp_path):
     assert faces.read_log(path, {"steps": 7}).empty
 
 
+def test_optimum_spread_counts_resampled_winners():
+    # 5 frames, K− = 0, 4, 8 at K_total 12: K− = 4 is best on every frame, so it wins every resample;
+    # at 24, K− = 0 and 4 tie on the mean but each wins on some frames, so both win some resamples
+    rows = [{"frame": f"f{i}", "k_total": 12, "faces": 6, "k_neg": n,
+             "absrel": 0.05 + 0.01 * abs(n - 4) + 0.001 * i} for i in range(5) for n in (0, 4, 8)]
+    rows += [{"frame": f"f{i}", "k_total": 24, "faces": 6, "k_neg": n,
+              "absrel": 0.04 + (0.01 if (i % 2) == (n == 0) else 0.0) + 0.0001 * (n == 0)}
+             for i in range(4) for n in (0, 4)]
+    s = faces.optimum_spread(pd.DataFrame(rows), resamples=500, seed=1)
+    at12 = s[s.k_total == 12].set_index("k_neg").share
+    assert at12[4] == 1.0 and at12[0] == at12[8] == 0.0
+    at24 = s[s.k_total == 24].set_index("k_neg").share
+    assert 0.2 < at24[0] < 0.8 and at24.sum() == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="every K−"):
+        faces.optimum_spread(pd.DataFrame(rows[:-1]))
+
+
 def test_fit_figure_shows_count_against_bound(study):
     fig = faces.fit_figure(study, 12, 4, 12)
     r = study.row(12, 4, 12)
