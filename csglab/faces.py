@@ -61,8 +61,8 @@ if TYPE_CHECKING:
 
 __all__ = ["PAPER_RATIO", "PAPER_EXAMPLES", "PAPER_TABLES", "interaction_model", "balanced_k_neg",
            "sweep_configs", "overlap_matrix", "interactions", "face_table", "FaceStudy", "sweep", "read_log",
-           "summary", "optimum", "optimum_spread", "compare_faces", "model_figure", "model_app",
-           "labels_figure", "interactions_figure", "ratio_figure", "fit_figure", "fit_app"]
+           "summary", "optimum", "optimum_spread", "paper_optimum", "compare_faces", "model_figure",
+           "model_app", "labels_figure", "interactions_figure", "ratio_figure", "fit_figure", "fit_app"]
 
 PAPER_RATIO = 1 / 3
 """The paper's K−/K_total optimum (supp. "Optimal Ratio of Negative Primitives")."""
@@ -288,6 +288,25 @@ def optimum(table: pd.DataFrame) -> pd.DataFrame:
                      "balanced_k_neg": balanced_k_neg(int(k)), "paper_ratio": PAPER_RATIO})
     import pandas as pd
 
+    return pd.DataFrame(rows)
+
+
+def paper_optimum() -> pd.DataFrame:
+    """The paper's AbsRel-best K− per K_total in each of its tables (`PAPER_TABLES`): table, faces,
+    k_total, k_neg, ratio = K−/K_total, absrel, and ``ties`` (the other K− with the same value)."""
+    import pandas as pd
+
+    rows = []
+    for name, table in PAPER_TABLES.items():
+        if not name.split("(")[1].startswith("AbsRel"):
+            continue
+        f = int(name.rsplit(",", 1)[1].split()[0])
+        for k in sorted({k for k, _ in table}):
+            col = {n: v for (kk, n), v in table.items() if kk == k}
+            best = min(col, key=lambda n: (col[n], n))
+            ties = [n for n in sorted(col) if n != best and col[n] == col[best]]
+            rows.append({"table": name.split()[0], "faces": f, "k_total": k, "k_neg": best, "ratio": best / k,
+                         "absrel": col[best], "ties": ties})
     return pd.DataFrame(rows)
 
 

@@ -178,6 +178,13 @@ def test_optimum_spread_counts_resampled_winners():
         faces.optimum_spread(pd.DataFrame(rows[:-1]))
 
 
+def test_paper_optimum_reads_the_tables():
+    p = faces.paper_optimum().set_index(["table", "k_total"])
+    assert list(p.loc["nyu_full"].k_neg) == [4, 8, 12]  # NYUv2: every K_total at 1/3
+    assert p.loc[("laion_6_full", 24)].ties == [16] and p.loc[("laion_6_full", 36)].k_neg == 24
+    assert set(p.loc["laion_12_full"].faces) == {12} and p.loc[("laion_12_full", 36)].absrel == 0.0193
+
+
 def test_fit_figure_shows_count_against_bound(study):
     fig = faces.fit_figure(study, 12, 4, 12)
     r = study.row(12, 4, 12)
