@@ -1,24 +1,31 @@
 """Benchmark / study: face counts and the K− ≈ K_total/3 ratio over the data_samples rooms (paper supp.
 Sec. "Face counts", "Optimal Ratio of Negative Primitives", Tables nyu_full, laion_6_full, laion_12_full).
 
-    .venv/bin/python bench/bench_faces.py [--size 120x160] [--steps 100] [--n-free 50000] [--seed 0]
-        [--k-totals 12,24,36] [--faces12 12,24] [--rooms 24] [--real] [--log runs/bench_faces.jsonl]
-        [--jobs 1] [--report]
+    .venv/bin/python bench/bench_faces.py [--size 120x160] [--steps 300] [--n-free 50000] [--seed 0]
+        [--k-totals 12,24,36] [--faces12 12,24] [--rooms 24] [--real]
+        [--log bench/results/faces_rooms.jsonl] [--out bench/results/faces_rooms.json] [--jobs 1] [--report]
 
 For every room (frame-major, so the finished frames have every configuration) and every configuration
 — K− = 0, 4, …, K_total − 4 at each K_total with 6 faces, and the same with 12 faces at the K_totals of
 ``--faces12`` — `csglab.faces.sweep` fits one random start with ``--steps`` steps of `csglab.fit.polish`
-(default losses; the same samples and seeds for every configuration), renders it and appends one JSON
-line to ``--log`` (its `csglab.faces.face_table` row and the settings). A rerun skips what the log already
-holds, so an interrupted run resumes. ``--jobs N`` runs N frames at once (one torch thread each).
-``--report`` only reads the log.
+(the default `csglab.losses.LossWeights`; the same samples and seeds for every configuration), renders
+it and appends one JSON line to ``--log`` (its `csglab.faces.face_table` row, the settings and the loss
+weights). A rerun skips what the log already holds under the same settings *and weights* (a line from
+an older default loss is not resumed), so an interrupted run resumes. ``--jobs N`` runs N frames at once
+(one torch thread each). ``--report`` only reads the log.
 
-Prints one JSON object over the frames that have every configuration: labels ≤ bound for every fit, the
-mean label count per configuration and whether it rises with K− at each K_total, the AbsRel- and
-SegAcc-optimal K−/K_total per K_total beside the paper's 1/3, and 6 vs 12 faces at equal (K_total, K−).
-The paper's protocol for a random start is 1000 steps (about 25 s a fit here, 4 h for the 648 fits); the
-defaults, 100 steps and 50000 free-space samples, ran the 648 fits in 30 minutes (2.8 s a fit) on the shared
-2-core machine, `--jobs 1`.
+Prints (and with ``--out`` writes) one JSON object over the frames that have every configuration: labels
+≤ bound (a count of fits), the mean label count per configuration and how it moves with K− at each
+K_total, the AbsRel- and SegAcc-optimal K−/K_total per K_total beside the paper's 1/3 with how often
+each K− wins when the rooms are resampled (`csglab.faces.optimum_spread`), AbsRel against K− = 0 paired
+per room, what K− more primitives buy as negatives and as positives (`csglab.faces.carving_gain`), and
+6 vs 12 faces at equal (K_total, K−), the paper's tables beside.
+
+Steps: the paper's random-start protocol is 1000 steps (about 10 s a fit here, 1.8 h for the 648
+fits); the ensemble polishes 200. The default, 300 steps with 50000 free-space samples, ran the 648
+fits of bench/results/faces_rooms.jsonl in 29 minutes (2.6 s a fit, of which about 1.8 s CPU) under
+``nice -n 19``, one thread, on the shared 2-core machine while others ran benchmarks — the most steps
+that kept the run within about 45 minutes there.
 """
 
 from __future__ import annotations
@@ -110,12 +117,12 @@ def _paired(t: pd.DataFrame, k: int, faces_: int, col: str = "absrel") -> dict:
                      "wins": int((d[n] < 0).sum()), "of": int(d[n].count())} for n in a.columns if n != 0}
 
 
-def _report(args: argparse.Namespace, configs: list[Config], seconds: float) -> dict:
+def _report(args: argparse.Namespace, configs: list[Config], seconds: float | None) -> dict:
     settings = _settings(args)
     t = faces.read_log(args.log, settings, configs) if args.log.is_file() else pd.DataFrame()
     complete = sorted(t.frame.unique()) if len(t) else []
     out: dict = {"bench": "faces", **settings, "frames_complete": len(complete), "configs": len(configs),
-                 "fits": int(len(t)), "run_seconds": round(seconds, 1),
+                 "fits": int(len(t)), "run_seconds": None if seconds is None else round(seconds, 1),
                  "fit_seconds_total": round(float(t.wall_seconds.sum()), 1) if len(t) else 0.0}
     if not complete:
         return out
@@ -145,6 +152,8 @@ def _report(args: argparse.Namespace, configs: list[Config], seconds: float) -> 
                                          for (k, f), g in spread.groupby(["k_total", "faces"])}
     out["absrel_vs_positives_only"] = {f"{k}:{f}f": _paired(t, k, f) for k, f in
                                        sorted({(int(r.k_total), int(r.faces)) for r in s.itertuples()})}
+    gain = faces.carving_gain(t)
+    out["carving_gain"] = json.loads(gain.round(5).to_json(orient="records")) if len(gain) else []
     out["mean_absrel"] = _per_config(s, "absrel", 5)
     out["mean_seg_acc"] = _per_config(s, "seg_acc", 4)
     out["mean_pp"], out["mean_pn"] = _per_config(s, "pp", 1), _per_config(s, "pn", 1)
@@ -168,7 +177,7 @@ def _report(args: argparse.Namespace, configs: list[Config], seconds: float) -> 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--size", type=parse_size, default=(120, 160), help="HxW, height first")
-    ap.add_argument("--steps", type=int, default=100)
+    ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--n-free", type=int, default=50_000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--k-totals", default="12,24,36")
@@ -195,7 +204,7 @@ def main() -> None:
             os.environ["OMP_NUM_THREADS"] = "1"
             with ProcessPoolExecutor(args.jobs) as pool:
                 list(pool.map(_run_frame, names, [configs] * len(names), [args] * len(names)))
-    report = _report(args, configs, time.perf_counter() - t0)
+    report = _report(args, configs, None if args.report else time.perf_counter() - t0)
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(report, indent=1) + "\n")

@@ -61,8 +61,9 @@ if TYPE_CHECKING:
 
 __all__ = ["PAPER_RATIO", "PAPER_EXAMPLES", "PAPER_TABLES", "interaction_model", "balanced_k_neg",
            "sweep_configs", "overlap_matrix", "interactions", "face_table", "FaceStudy", "sweep", "read_log",
-           "summary", "optimum", "optimum_spread", "paper_optimum", "compare_faces", "model_figure",
-           "model_app", "labels_figure", "interactions_figure", "ratio_figure", "fit_figure", "fit_app"]
+           "summary", "optimum", "optimum_spread", "paper_optimum", "carving_gain", "compare_faces",
+           "model_figure", "model_app", "labels_figure", "interactions_figure", "ratio_figure", "fit_figure",
+           "fit_app"]
 
 PAPER_RATIO = 1 / 3
 """The paper's K−/K_total optimum (supp. "Optimal Ratio of Negative Primitives")."""
@@ -329,6 +330,41 @@ def optimum_spread(table: pd.DataFrame, resamples: int = 2000, seed: int = 0) ->
         share = np.bincount(best, minlength=a.shape[1]) / resamples
         rows += [{"k_total": int(k), "faces": int(f), "k_neg": int(n), "ratio": int(n) / int(k),
                   "share": float(v)} for n, v in zip(a.columns, share, strict=True)]
+    return pd.DataFrame(rows)
+
+
+def carving_gain(table: pd.DataFrame) -> pd.DataFrame:
+    """What K− more primitives buy as negatives and as positives, on the same frames. For every
+    (K_total, K− > 0, faces) whose base (K_total − K−, 0, faces) was fitted too: the paired mean
+    differences from the base of (K_total, K−) — the base's K+ positives plus K− negatives — and of
+    (K_total, 0), the same budget as positives (NaN where not fitted): ``d_absrel_neg``, ``d_absrel_pos``,
+    ``d_seg_acc_neg``, ``d_seg_acc_pos``, ``d_labels_neg``, ``d_labels_pos``; ``wins_neg`` / ``wins_pos``
+    count the frames where the AbsRel fell, ``se_neg`` is the standard error of ``d_absrel_neg``,
+    ``frames`` the frames paired. ``same_pp`` is the share of frames where (K_total, K−) has as many
+    interacting positive pairs as its base: 1 where the positives descend as without negatives (the
+    default loss, ``split = 1``, and `csglab.fit.random_start`'s shared positives)."""
+    _need(table, ("frame", "absrel", "seg_acc", "n_face_labels", "pp"))
+    import pandas as pd
+
+    cols = ["absrel", "seg_acc", "n_face_labels", "pp"]
+    by = table.set_index(["k_total", "k_neg", "faces", "frame"])[cols].sort_index()
+    keys = set(by.index.droplevel("frame"))
+    rows = []
+    for k, n, f in sorted(keys):
+        if n == 0 or (k - n, 0, f) not in keys:
+            continue
+        base, neg = by.loc[(k - n, 0, f)], by.loc[(k, n, f)]
+        pos = by.loc[(k, 0, f)] if (k, 0, f) in keys else base * np.nan
+        both = base.index.intersection(neg.index)
+        base, neg, pos = base.loc[both], neg.loc[both], pos.reindex(both)
+        dn, dp = neg - base, pos - base
+        rows.append({"k_total": k, "k_neg": n, "faces": f, "base": f"{k - n}:0", "frames": len(both),
+                     "same_pp": float((neg.pp == base.pp).mean()),
+                     "d_absrel_neg": dn.absrel.mean(), "se_neg": dn.absrel.std() / np.sqrt(len(both)),
+                     "wins_neg": int((dn.absrel < 0).sum()), "d_absrel_pos": dp.absrel.mean(),
+                     "wins_pos": int((dp.absrel < 0).sum()), "d_seg_acc_neg": dn.seg_acc.mean(),
+                     "d_seg_acc_pos": dp.seg_acc.mean(), "d_labels_neg": dn.n_face_labels.mean(),
+                     "d_labels_pos": dp.n_face_labels.mean()})
     return pd.DataFrame(rows)
 
 

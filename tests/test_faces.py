@@ -185,6 +185,23 @@ def test_paper_optimum_reads_the_tables():
     assert set(p.loc["laion_12_full"].faces) == {12} and p.loc[("laion_12_full", 36)].absrel == 0.0193
 
 
+def test_carving_gain_pairs_each_config_with_its_positives():
+    # (8, 4) has the positives of (4, 0) plus 4 negatives; (8, 0) spends the same budget on positives
+    rows = []
+    for i in range(3):
+        fits = (((4, 0), 0.10, 6), ((8, 4), 0.09 - 0.01 * (i == 2), 6), ((8, 0), 0.05, 20))
+        for (k, n), absrel, pp in fits:
+            rows.append({"frame": f"f{i}", "k_total": k, "k_neg": n, "faces": 6, "absrel": absrel + 0.001 * i,
+                         "seg_acc": 0.8, "n_face_labels": 10 + n, "pp": pp})
+    g = faces.carving_gain(pd.DataFrame(rows)).iloc[0]
+    assert (g.k_total, g.k_neg, g.base, g.frames, g.same_pp) == (8, 4, "4:0", 3, 1.0)
+    assert g.d_absrel_neg == pytest.approx(-0.04 / 3) and g.wins_neg == 3
+    assert g.d_absrel_pos == pytest.approx(-0.05) and g.wins_pos == 3 and g.d_labels_neg == 4
+    lone = faces.carving_gain(pd.DataFrame([r for r in rows if r["k_neg"] or r["k_total"] == 4]))
+    assert np.isnan(lone.d_absrel_pos.iloc[0]) and lone.wins_pos.iloc[0] == 0  # no (8, 0) fitted
+    assert faces.carving_gain(pd.DataFrame([r for r in rows if r["k_total"] == 8])).empty  # no base
+
+
 def test_fit_figure_shows_count_against_bound(study):
     fig = faces.fit_figure(study, 12, 4, 12)
     r = study.row(12, 4, 12)
