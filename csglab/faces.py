@@ -29,11 +29,13 @@ model; the same samples, start seed and polish seed for every configuration) —
 any `csglab.ensemble.EnsembleResult` into one row per (frame, configuration): the distinct labels in
 the render, the bound, the PP and PN pairs that *actually* interact (`interactions`: the two sharp
 polytopes overlap with positive volume, the linear-programme test of `csglab.metrics.neg_per_pos`),
-the model's counts, AbsRel, normals and SegAcc. `summary`, `optimum` and `compare_faces` aggregate
-it; `labels_figure`, `interactions_figure`, `ratio_figure` draw it; `model_figure` / `model_app` (the
-theory's slider plot) and `fit_figure` / `fit_app` (one fit's labels, count against bound and depth
-error, sliders for K_total, K− and faces over fits computed once) are pure figure functions and the
-ipywidgets apps around them.
+the model's counts, AbsRel, normals and SegAcc; `read_log` reads the same table from
+bench/bench_faces.py's JSON-lines log. `summary`, `optimum` (with `optimum_spread`: how often each K− wins
+when the frames are resampled; `paper_optimum`: the paper's), `carving_gain` (K− more primitives as
+negatives or as positives, paired on the same frames) and `compare_faces` aggregate it; `labels_figure`,
+`interactions_figure`, `ratio_figure` draw it; `model_figure` / `model_app` (the theory's slider plot) and
+`fit_figure` / `fit_app` (one fit's labels, count against bound and depth error, sliders for K_total, K−
+and faces over fits computed once) are pure figure functions and the ipywidgets apps around them.
 """
 
 from __future__ import annotations
