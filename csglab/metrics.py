@@ -17,20 +17,22 @@ scores: relative error |0 − d|/d = 1 and normal angle arccos(0) = 90°.
   crosses, of the straight-line distance from y to that face (0 where it crosses none). Kluger et al.
   compute both in closed form for cuboids (per cuboid, on its 6 face rectangles; min over cuboids for
   d_near, max for d_occ). For smoothed convex polytopes under CSG we adapt both:
-    - d_near: the surface {sdf = 0} is meshed by marching cubes on a narrow band (`surface_mesh`: a
-      coarse grid certifies, by the SDF's 1-Lipschitz bound, which blocks cannot hold surface; only the
-      others are sampled at full resolution) over the observed points' box padded by ``pad``; d_near is
-      the exact point-to-triangle distance to that mesh (the triangles near y, by a k-d tree on their
+    - d_near: the surface {sdf = 0} is meshed by marching cubes on a narrow band (`surface_mesh`: blocks
+      of voxels that the SDF's 1-Lipschitz bound certifies free of surface are skipped, refined from 8³
+      to 2³ voxels; only the nodes of the blocks left are evaluated) over the observed points' box
+      padded by ``pad``; d_near is the exact distance from y to that mesh (its nearest triangle, found
+      by a voxel grid and box trees, `csglab._cmetrics`, or without it by a k-d tree on the triangles'
       centroids). Error ≈ the grid's interpolation error, well under one voxel on faces.
     - d_occ (``mode="kluger"``, the default): a face is a face-label patch of the CSG surface (triple
       (face i, positive j, negative k), `csglab.csg.face_triples`). The segment from y to the camera o
       crosses primitive k's boundary Φ_k = 0 at most twice (Φ_k is convex along it; the roots are found
-      by golden-section search and bisection inside the segment's clip to the sharp polytope,
+      by Newton's method from the ends of the segment's clip to the sharp polytope,
       `_primitive_crossings`); a crossing x counts where it lies on the CSG surface (|sdf(x)| ≤ 1e-4:
       buried or carved-away faces do not occlude). Its face is (i, k, none) on positive k, (i, j, k) on
       negative k carving positive j, with i the most active face at x; the distance from y to it is the
       exact distance to the mesh triangles carrying that label, capped by |y − x| (x is on the face).
-      Crossings with |y − x| ≤ d_near(y) cannot change d_OA and are skipped. For disjoint sharp cuboids
+      Crossings with |y − x| ≤ d_near(y) (or, in `csglab._cmetrics`, no farther than the largest
+      distance found so far) cannot change d_OA and are skipped. For disjoint sharp cuboids
       this is Kluger et al.'s formula (tests/kluger_reference.py checks it to 1.5 grid cells).
       Differences: Kluger's line is a half-line (λ > 0 unbounded: faces behind the camera count) and
       accepts intersections up to 1 cm outside a face rectangle; ours is the segment to the camera,
@@ -62,14 +64,18 @@ scores: relative error |0 − d|/d = 1 and normal angle arccos(0) = 90°.
 
 from __future__ import annotations
 
+import itertools
 import math
+from typing import NamedTuple
 
 import numpy as np
 import torch
 from scipy.optimize import linprog
+from scipy.sparse import coo_array
 from scipy.spatial import cKDTree
 from skimage.measure import marching_cubes
 
+from csglab import _cmetrics
 from csglab.csg import CSGEvaluator, max_face_labels
 from csglab.data import RGBDFrame
 from csglab.primitives import Primitives, face_bias, indicator, lse
@@ -111,42 +117,78 @@ def normal_angles(frame: RGBDFrame, rendering: Rendering) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
-def surface_mesh(prims: Primitives, box: np.ndarray, resolution: int = 160, block: int = 8,
-                 chunk: int = 65_536) -> tuple[np.ndarray, np.ndarray]:
-    """Marching cubes of sdf = 0 inside ``box`` (2, 3) on a narrow band: (vertices (V, 3), faces (T, 3)).
+def _sdf_triples(prims: Primitives, points: np.ndarray, triples: bool = False, near: float = 0.0,
+                 chunk: int = 65_536) -> tuple[np.ndarray, np.ndarray | None]:
+    """sdf (N,) at points (N, 3) and, with ``triples``, their `csglab.csg.face_triples` (N, 3), in float64:
+    by `csglab._cmetrics` where it is built, else by the pruned `csglab.csg.CSGEvaluator` (there, with
+    ``near`` > 0, its lower bound stands in for sdf above ``near``)."""
+    if _cmetrics.load() is not None:
+        return _cmetrics.sdf_and_triples(_cmetrics.polytopes(prims), points, triples)
+    ev, sdf, tri = CSGEvaluator(prims.detach().to("cpu", torch.float64)), [], []
+    with torch.no_grad():
+        for i in range(0, len(points), chunk):
+            x = torch.from_numpy(np.ascontiguousarray(points[i:i + chunk], dtype=np.float64))
+            sdf.append(ev.sdf(x, chunk, near=near).numpy())
+            if triples:
+                tri.append(ev.surface(x)[1].numpy())
+    sdf_all = np.concatenate(sdf) if sdf else np.zeros(0)
+    if not triples:
+        return sdf_all, None
+    return sdf_all, np.concatenate(tri) if tri else np.zeros((0, 3), np.int64)
 
-    Voxels are cubes of side h = (largest box extent)/resolution, grouped in blocks of ``block``³. The
-    SDF is 1-Lipschitz, so a block whose centre has |sdf| > (√3/2)·block·h holds no surface: its nodes
-    keep the sign of its centre and are never evaluated. Empty arrays when no surface crosses the box."""
+
+def surface_mesh(prims: Primitives, box: np.ndarray, resolution: int = 160, block: int = 8
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Marching cubes (Lewiner's, scikit-image) of sdf = 0 inside ``box`` (2, 3) on a narrow band:
+    (vertices (V, 3), faces (T, 3)).
+
+    Voxels are cubes of side h = (largest box extent)/resolution. The SDF is 1-Lipschitz, so a block of
+    b³ voxels whose centre has |sdf| > (√3/2)·b·h holds no surface and has its centre's sign throughout.
+    Blocks of ``block``³ voxels (a power of two) that may hold surface are split in eight, down to blocks
+    of 2³. Only the nodes of the blocks of 2³ left are evaluated, the others take the sign of a block
+    around them; every voxel that the surface crosses lies in a block left, so the mesh is that of the
+    SDF sampled at every node. Empty arrays when no surface crosses the box."""
+    if block < 2 or block & (block - 1):
+        raise ValueError(f"block must be a power of two ≥ 2, got {block}")
     box = np.asarray(box, dtype=np.float64)
     h = float((box[1] - box[0]).max()) / resolution
     nb = np.maximum(1, np.ceil((box[1] - box[0]) / (block * h)).astype(int))  # blocks per axis
-    ev = CSGEvaluator(prims.detach().to("cpu", torch.float32))
-
-    def sdf_at(idx: np.ndarray, offset: float) -> np.ndarray:
-        pts = torch.from_numpy((box[0] + (idx + offset) * h).astype(np.float32))
-        return ev.sdf(pts, chunk).numpy()
-
-    with torch.no_grad():
-        blocks = np.stack(np.meshgrid(*[np.arange(n) for n in nb], indexing="ij"), -1).reshape(-1, 3)
-        centre = sdf_at(blocks * block, block / 2).reshape(*nb)
-        near = np.abs(centre) <= 0.5 * math.sqrt(3) * block * h * 1.01 + 1e-6
+    empty = np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
+    sign = np.zeros(tuple(nb), dtype=np.float32)
+    near = np.ones(tuple(nb), dtype=bool)
+    b = block
+    while True:
+        idx = tuple(np.nonzero(near))
+        centre = _sdf_triples(prims, box[0] + (np.stack(idx, 1) * b + b / 2) * h)[0]
+        sign[idx] = np.sign(centre)
+        near[idx] = np.abs(centre) <= 0.5 * math.sqrt(3) * b * h * 1.01 + 1e-6
         if not near.any():
-            return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
-        # Each node touches the blocks (i − 1)//block and i//block along every axis.
-        axes = [np.arange(n * block + 1) for n in nb]
-        lo = [np.clip((a - 1) // block, 0, n - 1) for a, n in zip(axes, nb, strict=True)]
-        hi = [np.clip(a // block, 0, n - 1) for a, n in zip(axes, nb, strict=True)]
-        flag = np.zeros([len(a) for a in axes], dtype=bool)
-        for ix in (lo[0], hi[0]):
-            for iy in (lo[1], hi[1]):
-                for iz in (lo[2], hi[2]):
-                    flag |= near[np.ix_(ix, iy, iz)]
-        values = np.sign(centre[np.ix_(*hi)]).astype(np.float32) * np.float32(block * h)
-        nodes = np.argwhere(flag)
-        values[flag] = sdf_at(nodes, 0.0)
-    if values.min() >= 0 or values.max() <= 0:
-        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
+            return empty
+        if b == 2:
+            break
+        b //= 2
+        sign, near = (a.repeat(2, 0).repeat(2, 1).repeat(2, 2) for a in (sign, near))
+    # Node i along an axis lies in blocks (i − 1)//2 and i//2: it is evaluated where one of those is left
+    # (an OR over each axis in turn), and elsewhere takes the sign of block min(i//2, last).
+    flag, values = near, sign * np.float32(2 * h)
+    for axis in range(3):
+        flag = np.moveaxis(flag, axis, 0)
+        pad = np.zeros((1, *flag.shape[1:]), dtype=bool)
+        block_hi = np.concatenate((flag, pad)).repeat(2, 0)[:-1]  # node i: block i//2
+        block_lo = np.concatenate((pad, flag)).repeat(2, 0)[1:]  # node i: block (i − 1)//2
+        flag = np.moveaxis(block_hi | block_lo, 0, axis)
+        values = np.concatenate((values.repeat(2, axis), values.take([-1], axis)), axis)
+    # nodes in cubes of 2³ (compact blocks of points for the evaluation's pruning)
+    even = tuple(n + n % 2 for n in flag.shape)
+    cubes = np.zeros(even, dtype=bool)
+    cubes[tuple(slice(n) for n in flag.shape)] = flag
+    cube, local = np.split(np.argwhere(cubes.reshape(even[0] // 2, 2, even[1] // 2, 2, even[2] // 2, 2)
+                                       .transpose(0, 2, 4, 1, 3, 5)), 2, axis=1)
+    nodes = 2 * cube + local
+    exact = _sdf_triples(prims, box[0] + nodes * h)[0]
+    if exact.min() >= 0 or exact.max() <= 0:  # every voxel the surface crosses has its nodes here
+        return empty
+    values[tuple(nodes.T)] = exact
     verts, faces, _, _ = marching_cubes(values, level=0.0, spacing=(h, h, h))
     return verts + box[0], faces.astype(np.int64)
 
@@ -172,34 +214,85 @@ def _closest_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.nda
     return np.select([np.broadcast_to(m, p.shape) for m in conds], choices, inside)
 
 
-def point_mesh_distance(points: np.ndarray, verts: np.ndarray, faces: np.ndarray, k: int = 8) -> np.ndarray:
-    """Distance from each point (N, 3) to a triangle mesh: exact point-to-triangle distance to the ``k``
-    triangles with the nearest centroids (exact whenever the nearest triangle is among them)."""
-    tri = verts[faces]  # (T, 3, 3)
+def _exact_distance(points: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    """Distance from points (M, 3) to triangles (M, 3, 3), row by row."""
+    return np.linalg.norm(points - _closest_on_triangles(points, tri[:, 0], tri[:, 1], tri[:, 2]), axis=-1)
+
+
+def _triangle_distance(points: np.ndarray, tri: np.ndarray, cap: np.ndarray | None = None,
+                       floor: np.ndarray | None = None, k: int = 4) -> np.ndarray:
+    """The exact distance from points (N, 3) to triangles (T, 3, 3), or ``cap`` (N,) where that is nearer
+    (and, where the answer is at most ``floor`` (N,), any value at most floor), by a k-d tree on their
+    centroids: the nearest of the triangles of the k nearest centroids is at d, and a triangle whose
+    centroid is c away is at least c − r (r its centroid-to-vertex radius), so the answer is d where
+    d ≤ (k-th centroid distance) − max r, else the nearest of the triangles whose centroid lies within
+    d + max r and c − r < d."""
+    centroid = tri.mean(1)
+    radius = np.linalg.norm(tri - centroid[:, None], axis=-1).max(1)
+    tree = cKDTree(centroid)
     k = min(k, len(tri))
-    _, idx = cKDTree(tri.mean(1)).query(points, k=k)
-    idx = idx.reshape(len(points), k)
-    p = np.repeat(points, k, axis=0)
-    t = tri[idx.reshape(-1)]
-    q = _closest_on_triangles(p, t[:, 0], t[:, 1], t[:, 2])
-    return np.linalg.norm(p - q, axis=-1).reshape(len(points), k).min(1)
+    c, idx = (a.reshape(len(points), k) for a in tree.query(points, k=k))
+    out = _exact_distance(np.repeat(points, k, axis=0), tri[idx.reshape(-1)]).reshape(-1, k).min(1)
+    if cap is not None:
+        out = np.minimum(out, cap)
+    todo = (out > c[:, -1] - radius.max()) & (k < len(tri))
+    todo = np.flatnonzero(todo if floor is None else todo & (out > floor))
+    ball = tree.query_ball_point(points[todo], out[todo] + radius.max(), return_sorted=False)
+    count = np.fromiter(map(len, ball), dtype=np.int64, count=len(todo))
+    near = np.fromiter(itertools.chain.from_iterable(ball), dtype=np.int64, count=int(count.sum()))
+    owner = np.repeat(todo, count)
+    keep = np.linalg.norm(points[owner] - centroid[near], axis=-1) - radius[near] < out[owner]
+    owner, near = owner[keep], near[keep]
+    np.minimum.at(out, owner, _exact_distance(points[owner], tri[near]))
+    return out
+
+
+class _Surface(NamedTuple):
+    """The narrow-band mesh as the distance queries read it: triangles (T, 3, 3) grouped by their face
+    label code (T,, sorted) and, where `csglab._cmetrics` is built, one box tree per label and a grid."""
+    triangles: np.ndarray
+    codes: np.ndarray
+    forest: _cmetrics.Forest | None
+    grid: _cmetrics.Grid | None
+
+
+def _surface(triangles: np.ndarray, codes: np.ndarray, lo: np.ndarray, h: float) -> _Surface:
+    """The surface of triangles (T, 3, 3) with codes (T,), gridded in cubes of side h from lo (3,)."""
+    order = np.argsort(codes, kind="stable")
+    tri, codes = triangles[order], codes[order]
+    if _cmetrics.load() is None:
+        return _Surface(tri, codes, None, None)
+    forest, order = _cmetrics.forest(tri, codes)
+    top = tri.reshape(-1, 3).max(0) if len(tri) else lo
+    dims = tuple(int(n) for n in np.floor((top - lo) / h).astype(np.int64) + 1)
+    return _Surface(tri[order], codes[order], forest, _cmetrics.grid(forest, lo, h, dims))
+
+
+def _distance(surface: _Surface, points: np.ndarray) -> np.ndarray:
+    """The exact distance from points (N, 3) to the surface's triangles (inf without any)."""
+    if not len(surface.triangles):
+        return np.full(len(points), np.inf)
+    if surface.forest is not None:
+        return _cmetrics.mesh_distance(surface.forest, surface.grid, points)
+    return _triangle_distance(points, surface.triangles)
+
+
+def point_mesh_distance(points: np.ndarray, verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """The exact distance from each point (N, 3) to a triangle mesh (vertices (V, 3), faces (T, 3))."""
+    tri = np.asarray(verts, dtype=np.float64)[faces]
+    size = float((tri.max(1) - tri.min(1)).max()) if len(tri) else 1.0
+    lo = tri.reshape(-1, 3).min(0) if len(tri) else np.zeros(3)
+    surface = _surface(tri, np.zeros(len(tri), np.int64), lo, size)
+    return _distance(surface, np.asarray(points, dtype=np.float64))
 
 
 OA_MODES = ("kluger", "ray")
 """`oa_distances` modes: Kluger et al.'s straight-line occluded distance (default) or along the ray."""
-
-
-def _surface_and_near(prims: Primitives, pn: np.ndarray, resolution: int, pad: float
-                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The narrow-band mesh around the points pn (N, 3, normalised) and d_near (normalised units)."""
-    box = np.stack((pn.min(0) - pad, pn.max(0) + pad))
-    verts, faces = surface_mesh(prims, box, resolution)
-    if len(faces):
-        return verts, faces, point_mesh_distance(pn, verts, faces)
-    # no surface near the scene: fall back on |sdf|, a lower bound of the distance
-    ev = CSGEvaluator(prims.detach().to("cpu", torch.float32))
-    with torch.no_grad():
-        return verts, faces, np.abs(ev.sdf(torch.from_numpy(pn.astype(np.float32)), 65_536).numpy())
+ON_SURFACE = 1e-4
+"""A crossing lies on the CSG surface where |sdf| ≤ this (normalised units)."""
+NEWTON_ITERS, NEWTON_TOL, WIDEN = 100, 1e-12, 1e-7
+"""`_primitive_crossings`' root search: at most NEWTON_ITERS steps, converged below a step of NEWTON_TOL
+(in λ); the clipped segment is widened by WIDEN at each end."""
 
 
 def _label_codes(triples: torch.Tensor | np.ndarray, faces: int, k_pos: int) -> np.ndarray:
@@ -208,24 +301,72 @@ def _label_codes(triples: torch.Tensor | np.ndarray, faces: int, k_pos: int) -> 
     return t[:, 0] + faces * (t[:, 1] + k_pos * (t[:, 2] + 1))
 
 
+def _surface_and_near(prims: Primitives, pn: np.ndarray, resolution: int, pad: float, labels: bool
+                      ) -> tuple[_Surface, np.ndarray]:
+    """The narrow-band mesh around the points pn (N, 3, normalised), its triangles labelled by the face
+    triple at their centroids when ``labels``, and d_near (normalised units)."""
+    box = np.stack((pn.min(0) - pad, pn.max(0) + pad))
+    verts, faces = surface_mesh(prims, box, resolution)
+    tri = verts[faces]
+    codes = np.zeros(len(tri), np.int64)
+    if labels and len(tri):
+        codes = _label_codes(_sdf_triples(prims, tri.mean(1), triples=True)[1], prims.faces, prims.k_pos)
+    surface = _surface(tri, codes, box[0], float((box[1] - box[0]).max()) / resolution)
+    if len(tri):
+        return surface, _distance(surface, pn)
+    # no surface near the scene: fall back on |sdf|, a lower bound of the distance
+    return surface, np.abs(_sdf_triples(prims, pn)[0])
+
+
 def _lse(h: np.ndarray, delta: np.ndarray) -> np.ndarray:
     """`csglab.primitives.lse` on numpy arrays: Φ over the last axis (h (m, f), δ (m,))."""
     return lse(torch.from_numpy(h), torch.from_numpy(delta)).numpy()
 
 
-def _primitive_crossings(p: Primitives, pn: np.ndarray, origin: np.ndarray, reach: np.ndarray | None = None,
-                         chunk: int = 8192, iters: int = 25
-                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _along(hy: np.ndarray, hv: np.ndarray, delta: np.ndarray, lam: np.ndarray
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """g(λ) = Φ_k(y + λv) and g'(λ) = Σ_i softmax(δh)_i·(n_i·v), from hy = h(y), hv = n·v (m, f)."""
+    h = hy + lam[:, None] * hv
+    w = torch.softmax(torch.from_numpy(delta[:, None] * h), -1).numpy()
+    return _lse(h, delta), (w * hv).sum(-1)
+
+
+def _newton(hy: np.ndarray, hv: np.ndarray, delta: np.ndarray, start: np.ndarray, stop: np.ndarray
+            ) -> np.ndarray:
+    """Newton's method on the convex g of `_along` from ``start`` (where g > 0) towards ``stop``: the root
+    nearest start, NaN where none lies between. Tangents under-estimate a convex g, so the iterates
+    never pass a root; there is none where g stops decreasing towards stop or a step passes it."""
+    root = np.full(len(start), np.nan)
+    rows = np.arange(len(start))
+    lam, direction = start.copy(), np.where(stop > start, 1.0, -1.0)
+    g, dg = _along(hy, hv, delta, lam)
+    for _ in range(NEWTON_ITERS):
+        slope = direction[rows] * dg
+        keep = slope < 0
+        rows, lam, step = rows[keep], lam[keep], g[keep] / -slope[keep]
+        lam = lam + direction[rows] * step
+        keep = (lam - stop[rows]) * direction[rows] <= 0
+        rows, lam, step = rows[keep], lam[keep], step[keep]
+        g, dg = _along(hy[rows], hv[rows], delta[rows], lam)
+        done = (g <= 0) | (step <= NEWTON_TOL)
+        root[rows[done]] = lam[done]
+        rows, lam, g, dg = rows[~done], lam[~done], g[~done], dg[~done]
+        if not len(rows):
+            break
+    return root
+
+
+def _primitive_crossings(p: Primitives, pn: np.ndarray, origin: np.ndarray, reach: np.ndarray,
+                         chunk: int = 8192) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Where the segments from the points pn (N, 3) to the camera ``origin`` cross the boundary Φ_k = 0
-    of a smoothed primitive k, positives and negatives alike: (point index (M,), crossing points (M, 3),
-    primitive index (M,), its most active face there (M,)).
+    of a smoothed primitive k, positives and negatives alike, farther than ``reach`` (N,) from y:
+    (point index (M,), crossing points (M, 3), primitive index (M,), its most active face there (M,)).
 
     Along x(λ) = y + λ(o − y), g(λ) = Φ_k(x(λ)) is convex (a log-sum-exp of affine functions), so it has
     at most two roots. The smoothed primitive lies inside its sharp polytope, so only λ ∈ [a, b], the
-    segment clipped to the polytope (Cyrus–Beck: h_i(y) + λ n_i·(o − y) ≤ 0 for every face), can hold
-    them; golden-section search finds g's minimum on [a, b] and bisection the roots on either side of it,
-    to (b − a)·0.62^iters and 2^−(iters − 5). Bounding spheres skip far pairs first. With ``reach`` (N,), only
-    crossings farther than reach from y are sought (a ≥ reach/|o − y|)."""
+    segment clipped to the polytope (Cyrus–Beck: h_i(y) + λ n_i·(o − y) ≤ 0 for every face) and to
+    λ ≥ reach/|o − y|, widened by WIDEN, can hold them; `_newton` from each end where g > 0 finds them
+    (when g(b) > 0 and there is none from b, g > 0 on [a, b]). Bounding spheres skip far pairs first."""
     normals, bias = p.normals.numpy(), face_bias(p.normals, p.offsets, p.center).numpy()  # (K, f, 3), (K, f)
     delta_k = p.sharpness.numpy()
     try:
@@ -245,95 +386,57 @@ def _primitive_crossings(p: Primitives, pn: np.ndarray, origin: np.ndarray, reac
         with np.errstate(divide="ignore", invalid="ignore"):
             lam_f = -hy / hv
         lo = np.maximum(0.0, np.where(hv < 0, lam_f, -np.inf).max(-1))
-        if reach is not None:
-            lo = np.maximum(lo, reach[s:s + chunk][n_i] / np.linalg.norm(v[n_i], axis=-1))
+        lo = np.maximum(lo, reach[s:s + chunk][n_i] / np.linalg.norm(v[n_i], axis=-1))
         hi = np.minimum(1.0, np.where(hv > 0, lam_f, np.inf).min(-1))
         ok = (lo < hi) & ~((hv == 0) & (hy > 0)).any(-1)
-        # widened by 1e-7 (clipped to the segment) so that g > 0 at an end that is off the polytope
-        lo, hi = np.maximum(lo - 1e-7, 0.0), np.minimum(hi + 1e-7, 1.0)
+        lo, hi = np.maximum(lo - WIDEN, 0.0), np.minimum(hi + WIDEN, 1.0)
         n_i, k_i, hy, hv, lo, hi = n_i[ok], k_i[ok], hy[ok], hv[ok], lo[ok], hi[ok]
         delta = delta_k[k_i]
-
-        def g(lam, hy=hy, hv=hv, delta=delta):
-            return _lse(hy + lam[:, None] * hv, delta)
-
-        # golden-section search for the minimum of the convex g: one new evaluation per step
-        r = (math.sqrt(5) - 1) / 2
-        ga, gb = lo, hi
-        x1, x2 = gb - r * (gb - ga), ga + r * (gb - ga)
-        f1, f2 = g(x1), g(x2)
-        for _ in range(iters):
-            left = f1 < f2  # the minimum is in [ga, x2]; else in [x1, gb]
-            ga, gb = np.where(left, ga, x1), np.where(left, x2, gb)
-            keep_x, keep_f = np.where(left, x1, x2), np.where(left, f1, f2)
-            xn = np.where(left, gb - r * (gb - ga), ga + r * (gb - ga))
-            fn = g(xn)
-            x1, f1 = np.where(left, xn, keep_x), np.where(left, fn, keep_f)
-            x2, f2 = np.where(left, keep_x, xn), np.where(left, keep_f, fn)
-        lam_min = (ga + gb) / 2
-        inside = g(lam_min) < 0
-        for end in (lo, hi):  # a root between the minimum and each end where g changes sign
-            sel = inside & (g(end) > 0)
-            a_, b_ = lam_min[sel], end[sel]  # g(a_) < 0 < g(b_)
-            hy_s, hv_s, d_s = hy[sel], hv[sel], delta[sel]
-            for _ in range(iters - 5):
-                mid = (a_ + b_) / 2
-                neg = _lse(hy_s + mid[:, None] * hv_s, d_s) < 0
-                a_, b_ = np.where(neg, mid, a_), np.where(neg, b_, mid)
-            root = (a_ + b_) / 2
-            ni = n_i[sel]
-            out.append((s + ni, y[ni] + root[:, None] * v[ni], k_i[sel],
-                        (hy_s + root[:, None] * hv_s).argmax(-1)))
+        g_hi, g_lo = _along(hy, hv, delta, hi)[0], _along(hy, hv, delta, lo)[0]
+        right = np.full(len(hi), np.nan)
+        right[g_hi > 0] = _newton(hy[g_hi > 0], hv[g_hi > 0], delta[g_hi > 0], hi[g_hi > 0], lo[g_hi > 0])
+        sel = (g_lo > 0) & ((g_hi <= 0) | ~np.isnan(right))
+        left = np.full(len(lo), np.nan)
+        left[sel] = _newton(hy[sel], hv[sel], delta[sel], lo[sel], hi[sel])
+        for root in (right, left):
+            has = ~np.isnan(root)
+            ni, r = n_i[has], root[has]
+            face = (hy[has] + r[:, None] * hv[has]).argmax(-1)
+            out.append((s + ni, y[ni] + r[:, None] * v[ni], k_i[has], face))
     if not out:
         return np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0, np.int64)
     return tuple(np.concatenate(parts) for parts in zip(*out, strict=True))
 
 
-def _triples(ev: CSGEvaluator, points: np.ndarray, chunk: int = 65_536) -> np.ndarray:
-    """`csglab.csg.face_triples` at points (N, 3) by the evaluator, in chunks: (N, 3) int64."""
-    parts = [ev.surface(torch.from_numpy(points[i:i + chunk].astype(np.float32)))[1].numpy()
-             for i in range(0, len(points), chunk)]
-    return np.concatenate(parts) if parts else np.zeros((0, 3), np.int64)
-
-
-def _kluger_occluded(prims: Primitives, pn: np.ndarray, origin: np.ndarray, verts: np.ndarray,
-                     faces: np.ndarray, d_near: np.ndarray) -> np.ndarray:
-    """d_occ (normalised units) in Kluger et al.'s sense: the largest, over the surface faces that the
-    segment from y to the camera crosses, of the straight-line distance from y to that face (module
-    docstring). A crossing x with |y − x| ≤ d_near(y) cannot raise max(d_near, d_occ) (the distance to
-    x's face is at most |y − x|) and is skipped; so d_occ is exact only where it exceeds d_near."""
+def _kluger_oa(prims: Primitives, pn: np.ndarray, origin: np.ndarray, surface: _Surface,
+               d_near: np.ndarray) -> np.ndarray:
+    """max(d_near, d_occ) (normalised units) with d_occ in Kluger et al.'s sense: the largest, over the
+    surface faces that the segment from y to the camera crosses, of the straight-line distance from y to
+    that face (module docstring). A crossing x with |y − x| no farther than the largest distance found
+    so far (d_near first) cannot raise it (the distance to x's face is at most |y − x|) and is skipped."""
+    if _cmetrics.load() is not None:
+        return _cmetrics.kluger(_cmetrics.polytopes(prims), pn, origin, d_near, surface.forest, ON_SURFACE,
+                                WIDEN, NEWTON_ITERS, NEWTON_TOL)
     p = prims.detach().to("cpu", torch.float64)
     idx, cross, owner, face = _primitive_crossings(p, pn, origin, reach=d_near)
-    d_occ = np.zeros(len(pn))
     reach = np.linalg.norm(pn[idx] - cross, axis=-1)  # |y − x|
-    if not len(idx):
-        return d_occ
-    ev = CSGEvaluator(prims.detach().to("cpu", torch.float32))
-    tol = 1e-4  # x is on its primitive's boundary; float32 sdf
-    with torch.no_grad():
-        sdf = ev.sdf(torch.from_numpy(cross.astype(np.float32)), 65_536, near=tol).numpy()
-    on = np.abs(sdf) <= tol  # on the CSG surface: not buried, not carved away
+    on = (np.abs(_sdf_triples(prims, cross, near=ON_SURFACE)[0]) <= ON_SURFACE) & (reach > d_near[idx])
     idx, cross, face, owner, reach = idx[on], cross[on], face[on], owner[on], reach[on]
-    if not len(idx):
-        return d_occ
-    # The crossed face's label: (i, k, none) on positive k; (i, the positive it carves, k) on negative k.
+    # The crossed face's label: (i, k, none) on positive k; (i, the positive at x, k) on negative k.
     neg = owner >= p.k_pos
     j = owner.copy()
-    with torch.no_grad():
-        if neg.any():
-            j[neg] = _triples(ev, cross[neg])[:, 1]
-        tri_code = _label_codes(_triples(ev, verts[faces].mean(1)), p.faces, p.k_pos)
+    j[neg] = _sdf_triples(prims, cross[neg], triples=True)[1][:, 1]
     code = _label_codes(np.stack((face, j, np.where(neg, owner - p.k_pos, -1)), 1), p.faces, p.k_pos)
     dist = reach  # x is on its face, so the distance to the face is at most |y − x|
-    order = np.argsort(tri_code, kind="stable")
-    sorted_code = tri_code[order]
     for c in np.unique(code):
-        lo, hi = np.searchsorted(sorted_code, c, side="left"), np.searchsorted(sorted_code, c, side="right")
+        lo, hi = (np.searchsorted(surface.codes, c, side=side) for side in ("left", "right"))
+        sel = np.flatnonzero(code == c)
         if hi > lo:
-            sel = code == c
-            dist[sel] = np.minimum(dist[sel], point_mesh_distance(pn[idx[sel]], verts, faces[order[lo:hi]]))
-    np.maximum.at(d_occ, idx, dist)
-    return d_occ
+            dist[sel] = _triangle_distance(pn[idx[sel]], surface.triangles[lo:hi], cap=dist[sel],
+                                           floor=d_near[idx[sel]])
+    out = d_near.copy()
+    np.maximum.at(out, idx, dist)
+    return out
 
 
 def oa_distances(frame: RGBDFrame, rendering: Rendering, prims: Primitives,
@@ -350,11 +453,10 @@ def oa_distances(frame: RGBDFrame, rendering: Rendering, prims: Primitives,
     norm = normalisation or Normalisation(center=np.zeros(3), scale=1.0)
     pts = backproject(frame.depth, frame.camera)[frame.valid].astype(np.float64)
     pn = norm.to_normalised(pts)
-    verts, faces, d_near = _surface_and_near(prims, pn, resolution, pad)
+    surface, d_near = _surface_and_near(prims, pn, resolution, pad, labels=mode == "kluger")
     if mode == "kluger":
         origin = norm.to_normalised(np.zeros((1, 3)))[0]
-        d_occ = _kluger_occluded(prims, pn, origin, verts, faces, d_near) / norm.scale
-        return np.maximum(d_near / norm.scale, d_occ)
+        return _kluger_oa(prims, pn, origin, surface, d_near) / norm.scale
     ray_len = np.linalg.norm(frame.camera.rays(), axis=-1)[frame.valid]
     hit = rendering.mask[frame.valid]
     t_hat = rendering.depth[frame.valid] * ray_len
@@ -376,20 +478,45 @@ def seg_acc(frame: RGBDFrame, rendering: Rendering) -> float | None:
     if total == 0:
         return None
     sel = labelled & rendering.mask
-    _, region = np.unique(rendering.faces[sel].reshape(-1, 3), axis=0, return_inverse=True)
-    region = region.reshape(-1)
-    _, gt = np.unique(frame.labels[sel], return_inverse=True)
-    counts = np.zeros((region.max() + 1, gt.max() + 1), dtype=np.int64)
-    np.add.at(counts, (region, gt.reshape(-1)), 1)
-    return float(counts.max(1).sum() / total)
+    if not sel.any():
+        return 0.0
+    regions, region = np.unique(_row_codes(rendering.faces[sel].reshape(-1, 3)), return_inverse=True)
+    labels, gt = np.unique(frame.labels[sel], return_inverse=True)
+    counts = np.bincount(region.reshape(-1) * len(labels) + gt.reshape(-1),
+                         minlength=len(regions) * len(labels))
+    return float(counts.reshape(len(regions), len(labels)).max(1).sum() / total)
+
+
+def _row_codes(rows: np.ndarray) -> np.ndarray:
+    """One integer per row of an integer array (M, c), equal where the rows are equal (a mixed-radix
+    number of the row less its column minima)."""
+    rows = rows.astype(np.int64) - rows.min(0)
+    code = np.zeros(len(rows), np.int64)
+    for column, span in zip(rows.T, rows.max(0) + 1, strict=True):
+        code = code * span + column
+    return code
+
+
+def _overlap_radii(n: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """For m sets of r halfspaces (unit normals n (m, r, 3), biases b (m, r)): the largest t ≤ 10 such that
+    n_i·x + b_i + t ≤ 0 for every row at some x, floored at 0 (the inscribed ball radius; 0 where the
+    halfspaces share no point). One linear programme, block-diagonal: maximising Σ t maximises each."""
+    m, r = b.shape
+    rows = np.repeat(np.arange(m * r), 4)
+    x_col, t_col = 3 * np.arange(m)[:, None, None] + np.arange(3), 3 * m + np.arange(m)[:, None, None]
+    cols = np.concatenate((x_col, t_col), -1).repeat(r, 1).reshape(-1)  # set p: x at 3p..3p + 2, t at 3m + p
+    data = np.concatenate((n, np.ones((m, r, 1))), -1).reshape(-1)
+    res = linprog(np.concatenate((np.zeros(3 * m), -np.ones(m))), b_ub=-b.reshape(-1), method="highs",
+                  A_ub=coo_array((data, (rows, cols)), shape=(m * r, 4 * m)),
+                  bounds=[(None, None)] * 3 * m + [(None, 10)] * m)
+    if res.status != 0:
+        raise ValueError(f"the overlap linear programme failed: {res.message}")
+    return np.maximum(res.x[3 * m:], 0.0)
 
 
 def _overlap_radius(n: np.ndarray, b: np.ndarray) -> float:
-    """max t s.t. n_i·x + b_i + t ≤ 0 for all rows (unit n_i), 0 ≤ t ≤ 10: the inscribed ball radius."""
-    a = np.hstack((n, np.ones((len(n), 1))))
-    res = linprog(np.array([0, 0, 0, -1.0]), A_ub=a, b_ub=-b, bounds=[(None, None)] * 3 + [(0, 10)],
-                  method="highs")
-    return float(res.x[3]) if res.status == 0 else 0.0
+    """`_overlap_radii` of one set of rows n (r, 3), b (r,)."""
+    return float(_overlap_radii(n[None], b[None])[0])
 
 
 def neg_per_pos(prims: Primitives, min_radius: float = 1e-6) -> float:
@@ -401,14 +528,15 @@ def neg_per_pos(prims: Primitives, min_radius: float = 1e-6) -> float:
     bias = face_bias(p.normals, p.offsets, p.center).numpy()
     # Bounding spheres (of every primitive, as positives) rule out far pairs without an LP.
     centres, radii = (t.numpy() for t in bounding_spheres(p._replace(k_neg=0)))
-    touches = 0
-    for j in range(p.k_pos):
-        for k in range(p.k_pos, p.k_total):
-            if np.linalg.norm(centres[j] - centres[k]) > radii[j] + radii[k]:
-                continue
-            rows = np.concatenate((normals[j], normals[k])), np.concatenate((bias[j], bias[k]))
-            touches += _overlap_radius(*rows) > min_radius
-    return touches / p.k_pos
+    j, k = (a.reshape(-1) for a in np.meshgrid(np.arange(p.k_pos), np.arange(p.k_pos, p.k_total),
+                                               indexing="ij"))
+    close = np.linalg.norm(centres[j] - centres[k], axis=-1) <= radii[j] + radii[k]
+    j, k = j[close], k[close]
+    if not len(j):
+        return 0.0
+    radius = _overlap_radii(np.concatenate((normals[j], normals[k]), 1),
+                            np.concatenate((bias[j], bias[k]), 1))
+    return int((radius > min_radius).sum()) / p.k_pos
 
 
 def evaluate(frame: RGBDFrame, rendering: Rendering, prims: Primitives | None = None,
@@ -429,7 +557,7 @@ def evaluate(frame: RGBDFrame, rendering: Rendering, prims: Primitives | None = 
         "normal_median": float(np.median(angles)) if len(angles) else None,
         **dict.fromkeys((*AUC_THRESHOLDS, "oa_mean", "oa_median")),
         "seg_acc": seg_acc(frame, rendering),
-        "n_face_labels": int(len(np.unique(hit_faces, axis=0))) if len(hit_faces) else 0,
+        "n_face_labels": int(len(np.unique(_row_codes(hit_faces)))) if len(hit_faces) else 0,
         "face_label_bound": None, "neg_per_pos": None,
         "miss_fraction": float(1.0 - rendering.mask[frame.valid].mean()),
     }

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from kluger_reference import box_frame, calc_auc, cuboid_oa
 
-from csglab import Primitives
+from csglab import Primitives, _cmetrics
 from csglab.data import Camera
 from csglab.metrics import AUC_THRESHOLDS, aggregate, auc, evaluate, oa_distances
 from csglab.render import render
@@ -44,15 +44,20 @@ def grazing():
     return gt, y, norm, prims, render(prims, CAM, normalisation=norm), cell
 
 
-def test_oa_distance_matches_kluger_on_sharp_cuboids_at_grazing_angles(grazing):
+@pytest.mark.parametrize("kernels", [True, False], ids=["c", "numpy"])
+def test_oa_distance_matches_kluger_on_sharp_cuboids_at_grazing_angles(grazing, kernels, monkeypatch):
+    if kernels and _cmetrics.load() is None:
+        pytest.skip("no C compiler")
+    if not kernels:  # the metrics' numpy / torch path
+        monkeypatch.setattr(_cmetrics, "load", lambda: None)
     gt, y, norm, prims, r, cell = grazing
     ref = cuboid_oa(y, [(c, s, rot) for c, s, rot in FIT])
     mine = oa_distances(gt, r, prims, norm, resolution=RES, pad=PAD)
-    assert np.abs(mine - ref).max() < 1.5 * cell
+    assert np.abs(mine - ref).max() < 1.5 * cell and np.abs(mine - ref).mean() < 0.03 * cell
     assert (ref > 0.05).mean() > 0.3  # the fit is off enough for occlusion to matter
     m = evaluate(gt, r, prims, norm, oa_resolution=RES)
     for key, tau in AUC_THRESHOLDS.items():
-        assert m[key] == pytest.approx(calc_auc(ref, tau), abs=0.005), key
+        assert m[key] == pytest.approx(calc_auc(ref, tau), abs=0.0025), key
     # The distance along the ray (the kit's former definition) is far from Kluger's here.
     ray = oa_distances(gt, r, prims, norm, resolution=RES, pad=PAD, mode="ray")
     assert auc(ray, 0.1) < calc_auc(ref, 0.1) - 0.2

@@ -1,15 +1,32 @@
 """Metrics: AbsRel / normals of exact renderings, the occlusion-aware distance against Kluger et al.'s
 cuboid formula (tests/kluger_reference.py) and the exact ray formula, SegAcc, face counts and
-Neg_per_pos on hand-made cases."""
+Neg_per_pos on hand-made cases; the narrow-band mesh against marching cubes of the whole grid, the
+point-to-mesh distance against brute force, and the C kernels (csglab._cmetrics) against the numpy path."""
 
 import numpy as np
 import pytest
+import torch
 from kluger_reference import box_frame as _box_frame
 from kluger_reference import cuboid_oa, ray_box
+from scipy.optimize import linprog
+from scipy.spatial import cKDTree
+from skimage.measure import marching_cubes
 
-from csglab import Primitives
+from csglab import Primitives, _cmetrics
+from csglab.csg import sdf as csg_sdf
 from csglab.data import Camera, RGBDFrame
-from csglab.metrics import KEYS, absrel, evaluate, neg_per_pos, oa_distances, seg_acc
+from csglab.metrics import (
+    KEYS,
+    _closest_on_triangles,
+    _overlap_radii,
+    absrel,
+    evaluate,
+    neg_per_pos,
+    oa_distances,
+    point_mesh_distance,
+    seg_acc,
+    surface_mesh,
+)
 from csglab.render import Rendering, render
 from csglab.sampling import backproject, gt_normals, normalise
 
@@ -118,3 +135,114 @@ def test_evaluate_keys_are_complete_and_finite():
     assert all(np.isfinite(v) for k, v in m.items() if k != "seg_acc")
     with pytest.raises(ValueError):
         evaluate(gt.resized(24, 32), render(prims, CAM, normalisation=norm))
+
+
+# ------------------------------------------------------------------ the C kernels and the numpy path
+
+C_KERNELS = _cmetrics.load() is not None
+
+
+@pytest.fixture(params=["c", "numpy"])
+def backend(request, monkeypatch):
+    """Run a test with the metrics' C kernels and again with their numpy / torch path."""
+    if request.param == "c" and not C_KERNELS:
+        pytest.skip("no C compiler")
+    if request.param == "numpy":
+        monkeypatch.setattr(_cmetrics, "load", lambda: None)
+    return request.param
+
+
+def carved_fit(norm) -> Primitives:
+    """The fit boxes, one turned 20°, less a negative cutting the cube and the floor."""
+    a = np.radians(20)
+    turn = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    pos = Primitives.cuboid(np.array([(np.array(c) - norm.center) * norm.scale for c, _ in FIT_BOXES]),
+                            np.array([np.array(s) * norm.scale for _, s in FIT_BOXES]),
+                            np.stack([np.eye(3), np.eye(3), turn]), sharpness=300.0)
+    neg = Primitives.cuboid((np.array([-0.2, 0.9, 2.2]) - norm.center) * norm.scale,
+                            np.array([0.5, 1.2, 0.5]) * norm.scale, sharpness=300.0)
+    return pos - neg
+
+
+def scene_norm():
+    gt = box_frame(GT_BOXES)
+    return normalise(backproject(gt.depth, CAM)[gt.valid])
+
+
+def test_surface_mesh_is_marching_cubes_of_the_whole_grid(backend):
+    prims = carved_fit(scene_norm())
+    box = np.array([[-0.6, -0.45, -0.5], [0.6, 0.45, 0.55]])
+    verts, faces = surface_mesh(prims, box, resolution=48)
+    # the reference: the SDF at every node of the grid
+    h = float((box[1] - box[0]).max()) / 48
+    shape = tuple(8 * np.ceil((box[1] - box[0]) / (8 * h)).astype(int) + 1)
+    index = np.stack(np.meshgrid(*[np.arange(n) for n in shape], indexing="ij"), -1).reshape(-1, 3)
+    with torch.no_grad():
+        values = csg_sdf(prims.to("cpu", torch.float64), torch.from_numpy(box[0] + index * h)).numpy()
+    ref_verts, ref_faces, _, _ = marching_cubes(values.reshape(shape).astype(np.float32), level=0.0,
+                                                spacing=(h, h, h))
+    tri, ref = (np.sort(t, 1).reshape(-1, 9) for t in (verts[faces], (ref_verts + box[0])[ref_faces]))
+    assert len(tri) == len(ref) > 1000
+    assert cKDTree(ref).query(tri)[0].max() < 1e-5 and cKDTree(tri).query(ref)[0].max() < 1e-5
+    with pytest.raises(ValueError, match="power of two"):
+        surface_mesh(prims, box, block=6)
+
+
+def test_point_mesh_distance_is_exact(backend):
+    prims = carved_fit(scene_norm())
+    verts, faces = surface_mesh(prims, np.array([[-0.6, -0.45, -0.5], [0.6, 0.45, 0.55]]), resolution=24)
+    rng = np.random.default_rng(0)
+    tri = verts[faces]
+    points = np.concatenate((tri[rng.integers(0, len(tri), 150)].mean(1) + rng.normal(0, 0.02, (150, 3)),
+                             rng.uniform(-1.5, 1.5, (50, 3))))  # near the surface and far from it
+    p = np.repeat(points, len(tri), 0)
+    t = np.tile(tri, (len(points), 1, 1))
+    brute = np.linalg.norm(p - _closest_on_triangles(p, t[:, 0], t[:, 1], t[:, 2]), axis=-1)
+    brute = brute.reshape(len(points), len(tri)).min(1)
+    assert point_mesh_distance(points, verts, faces) == pytest.approx(brute, abs=1e-12)
+
+
+def test_c_kernels_match_the_numpy_path(monkeypatch):
+    if not C_KERNELS:
+        pytest.skip("no C compiler")
+    gt = box_frame(GT_BOXES)
+    norm = normalise(backproject(gt.depth, CAM)[gt.valid])
+    prims = carved_fit(norm)
+    r = render(prims, CAM, normalisation=norm)
+    c = {mode: oa_distances(gt, r, prims, norm, mode=mode) for mode in ("kluger", "ray")}
+    m_c = evaluate(gt, r, prims, norm)
+    monkeypatch.setattr(_cmetrics, "load", lambda: None)
+    voxel = 1.0 / (160 * norm.scale)
+    assert (c["kluger"] > c["ray"] + voxel).any() or (c["kluger"] < c["ray"] - voxel).any()  # they differ
+    for mode in ("kluger", "ray"):
+        assert oa_distances(gt, r, prims, norm, mode=mode) == pytest.approx(c[mode], abs=1e-6 * voxel), mode
+    m_numpy = evaluate(gt, r, prims, norm)
+    assert m_numpy["seg_acc"] is m_c["seg_acc"] is None
+    assert {k: v for k, v in m_numpy.items() if v is not None} == pytest.approx(
+        {k: v for k, v in m_c.items() if v is not None}, rel=1e-9)
+
+
+def test_overlap_radii_in_one_programme_equal_one_per_set():
+    rng = np.random.default_rng(1)
+    prims = Primitives.random(12, 4, 6, seed=1, extent=0.2).to("cpu", torch.float64)
+    normals = prims.normals.numpy()
+    bias = (prims.offsets - (prims.normals * prims.center[:, None]).sum(-1)).numpy()
+    pairs = rng.integers(0, 12, (40, 2))
+    n, b = np.concatenate((normals[pairs[:, 0]], normals[pairs[:, 1]]), 1), np.concatenate(
+        (bias[pairs[:, 0]], bias[pairs[:, 1]]), 1)
+    one = []
+    for rows_n, rows_b in zip(n, b, strict=True):  # the single LP with t in [0, 10] (0 where infeasible)
+        a = np.hstack((rows_n, np.ones((len(rows_n), 1))))
+        res = linprog(np.array([0, 0, 0, -1.0]), A_ub=a, b_ub=-rows_b, bounds=[(None, None)] * 3 + [(0, 10)],
+                      method="highs")
+        one.append(res.x[3] if res.status == 0 else 0.0)
+    assert (np.array(one) > 0).any() and (np.array(one) == 0).any()
+    assert _overlap_radii(n, b) == pytest.approx(one, abs=1e-7)
+
+
+def test_seg_acc_is_zero_when_the_rendering_misses_every_labelled_pixel():
+    frame = box_frame(GT_BOXES)
+    frame.labels = np.ones(frame.depth.shape, np.int32)
+    r = exact_rendering(frame)
+    miss = Rendering(r.depth, r.normals, np.zeros_like(r.mask), r.faces, r.steps, CAM)
+    assert seg_acc(frame, miss) == 0.0
