@@ -28,6 +28,7 @@ in ipywidgets sliders for K_total and K−.
 
 from __future__ import annotations
 
+import functools
 import os
 import resource
 import sys
@@ -175,6 +176,16 @@ def _check_zoo_dir(zoo_dir: str | os.PathLike | None) -> Path | None:
     return p
 
 
+@functools.lru_cache(maxsize=len(PAPER_ZOO))
+def _load_model(path: str, mtime_ns: int, k_total: int, k_neg: int, faces: int) -> tuple[Any, dict]:
+    """`csglab.net.load_model` on the CPU, kept while the checkpoint file is unchanged (its path and
+    modification time): an ensemble over many frames loads each network once."""
+    from csglab.net import load_model
+
+    del mtime_ns  # part of the cache key only
+    return load_model(path, k_total, k_neg, faces, device="cpu")
+
+
 def make_starts(frame: RGBDFrame, samples: Samples, configs: Sequence[Config] = PAPER_ZOO,
                 zoo_dir: str | os.PathLike | None = None, seed: int = 0) -> list[Start]:
     """One `Start` per configuration for ``frame``: the network's prediction
@@ -190,9 +201,9 @@ def make_starts(frame: RGBDFrame, samples: Samples, configs: Sequence[Config] = 
         t = time.perf_counter()
         path = None if root is None else checkpoint_path(root, c)
         if path is not None and path.is_file():
-            from csglab.net import load_model, predict_start  # torchvision: only when a network is there
+            from csglab.net import predict_start  # torchvision: only when a network is there
 
-            model, cfg = load_model(path, c.k_total, c.k_neg, c.faces, device="cpu")
+            model, cfg = _load_model(str(path), path.stat().st_mtime_ns, c.k_total, c.k_neg, c.faces)
             size = cfg.get("size")  # the training size, which the network sees the frame at
             prims = predict_start(model, frame, None if size is None else (int(size[0]), int(size[1])))
             out.append(Start(c, prims, "network", str(path), time.perf_counter() - t))
