@@ -58,11 +58,12 @@ def main(argv: list[str] | None = None) -> int:
         ref = runs()
 
     def summary(rs: list) -> dict:
-        return {"seconds_median": statistics.median(x.seconds for x in rs), "seconds": [x.seconds for x in rs]}
+        return {"seconds_median": statistics.median(x.seconds for x in rs),
+                "seconds": [x.seconds for x in rs]}
 
     r = ref[-1]
-    out = {"bench": "render", "k_total": 36, "k_neg": 12, "faces": 6, "size": [240, 320], "device": args.device,
-           "c": summary(c) if c else None, "torch": summary(ref)}
+    out = {"bench": "render", "k_total": 36, "k_neg": 12, "faces": 6, "size": [240, 320],
+           "device": args.device, "c": summary(c) if c else None, "torch": summary(ref)}
     if c:
         a, both = c[-1], c[-1].mask & r.mask
         out["torch_over_c"] = out["torch"]["seconds_median"] / out["c"]["seconds_median"]

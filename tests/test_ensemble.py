@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from csglab import _cscan
 from csglab.data import load_sample
 from csglab.ensemble import (
     PAPER_ZOO,
@@ -102,7 +103,9 @@ def test_polish_grouped_matches_separate_calls(frames):
     s = make_samples(frames[0], n_free=3000, seed=0)
     starts = [random_start(12, 4, seed=i, samples=s) for i in range(2)] + [random_start(12, 0, samples=s)]
     got, secs = polish_grouped(starts, [s, s, s], steps=6, seed=1)
-    assert len(got) == 3 and all(x > 0 for x in secs) and secs[0] == secs[1]
+    assert len(got) == 3 and all(x > 0 for x in secs)
+    if _cscan.load() is not None:  # one descent for the frame's zoo: equal shares of its time
+        assert len(set(secs)) == 1
     for p0, p in zip(starts, got, strict=True):
         alone = polish(p0, s, steps=6, seed=1, progress=False).primitives
         torch.testing.assert_close(p.center, alone.center, rtol=1e-4, atol=1e-5)
