@@ -386,10 +386,13 @@ def ensemble(frames: RGBDFrame | Sequence[RGBDFrame], configs: Sequence[Config] 
 
     if strategy in ("s2r", "both"):
         t = time.perf_counter()
-        for r, p in zip(rows, starts, strict=True):
+        for fi in range(len(fs)):  # a frame's starts scored together (one pass of the kernel)
             t1 = time.perf_counter()
-            r["misclassified"] = misclassified(p, dev_samples[r["_frame"]])
-            r["seconds_select"] = time.perf_counter() - t1
+            frame_rows = [j for j, r in enumerate(rows) if r["_frame"] == fi]
+            scores = misclassified([starts[j] for j in frame_rows], dev_samples[fi])
+            share = (time.perf_counter() - t1) / max(len(frame_rows), 1)
+            for j, e in zip(frame_rows, scores, strict=True):
+                rows[j]["misclassified"], rows[j]["seconds_select"] = float(e), share
         sec["select"] = time.perf_counter() - t
     m = len(zoo)
     s2r_pick = {fi: fi * m + int(np.argmin([rows[fi * m + j]["misclassified"] for j in range(m)]))

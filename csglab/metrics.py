@@ -75,10 +75,10 @@ from scipy.sparse import coo_array
 from scipy.spatial import cKDTree
 from skimage.measure import marching_cubes
 
-from csglab import _cmetrics
+from csglab import _cmetrics, _cscan
 from csglab.csg import CSGEvaluator, max_face_labels
 from csglab.data import RGBDFrame
-from csglab.primitives import Primitives, face_bias, indicator, lse
+from csglab.primitives import SIGMA, Primitives, face_bias, indicator, lse
 from csglab.render import Rendering, bounding_spheres, render
 from csglab.sampling import Normalisation, Samples, backproject, gt_normals
 
@@ -596,30 +596,60 @@ def aggregate(distances: list[np.ndarray]) -> dict:
             "n_frames": len(frames), "n_points": int(len(pooled))}
 
 
-def misclassified(prims: Primitives, samples: Samples, chunk: int = 65_536) -> float | np.ndarray:
+def misclassified(prims: Primitives | list[Primitives], samples: Samples, chunk: int = 65_536
+                  ) -> float | np.ndarray:
     """S→R's score: the fraction of ``samples`` whose occupancy O(x) = relu(O⁺ − O⁻) is on the wrong
     side of ½, mean_x [(O(x) ≥ ½) ≠ (y(x) ≥ ½)] (paper Sec. Choosing the Number of Primitives; Table
     timing_breakdown's "Loss"). O± = max_k C_k = C(min_k Φ_k) (C is decreasing in Φ), so only each
-    set's smallest Φ is needed (`csglab.csg.CSGEvaluator.phi_min`, pruned); equal to
-    `csglab.csg.occupancy`'s up to float rounding.
-    A float, or a (B,) array for primitives with batch shape (B,)."""
+    set's smallest Φ is needed. On the CPU with the C kernel every set is scored in one pass over the
+    samples (`csglab._cscan.scan`'s count); otherwise by `csglab.csg.CSGEvaluator.phi_min` (pruned),
+    set by set. Both equal `csglab.csg.occupancy`'s count up to float rounding.
+    A float for one set; a (B,) array for primitives with batch shape (B,) or a list of B sets."""
     if len(samples.points) == 0:
         raise ValueError("samples are empty")
-    if len(prims.batch_shape) > 1:
+    many = isinstance(prims, (list, tuple))
+    if not many and len(prims.batch_shape) > 1:
         raise ValueError(f"misclassified takes one batch dimension, got {prims.batch_shape}")
-    sets = prims.detach().unbind() if prims.batch_shape else [prims.detach()]
-    out = []
+    sets = [p.detach() for p in prims] if many else (
+        prims.detach().unbind() if prims.batch_shape else [prims.detach()])
+    if any(p.batch_shape for p in sets):
+        raise ValueError("misclassified takes a list of unbatched primitive sets")
+    if _cscan.load() is not None and all(p.device.type == "cpu" for p in sets):
+        out = _misclassified_c(sets, samples)
+    else:
+        out = [_misclassified_torch(p, samples, chunk) for p in sets]
+    return out[0] if not (many or prims.batch_shape) else np.asarray(out)
+
+
+def _misclassified_c(sets: list[Primitives], samples: Samples) -> list[float]:
+    """The kernel's count of (O ≥ ½) ≠ (y ≥ ½), all sets of one number of faces in one call."""
+    out = [0.0] * len(sets)
+    groups: dict[int, list[int]] = {}
+    for i, p in enumerate(sets):
+        groups.setdefault(p.faces, []).append(i)
+    pts, lab = samples.points.float(), samples.labels.float()
+    free = torch.zeros(len(pts), dtype=torch.bool)  # only splits the squared errors, not the count
+    for idx in groups.values():
+        group = [sets[i].to(torch.float32) for i in idx]
+        n, d, c, dl = (torch.cat([getattr(p, a) for p in group]) for a in ("normals", "offsets", "center",
+                                                                            "sharpness"))
+        o = _cscan.scan(pts, lab, free, n, face_bias(n, d, c), dl, c, [p.k_pos for p in group], SIGMA, 1, 1.0,
+                        sizes=[p.k_total for p in group])
+        for i, v in zip(idx, o["values"][:, 5].tolist(), strict=True):
+            out[i] = v / len(pts)
+    return out
+
+
+def _misclassified_torch(p: Primitives, samples: Samples, chunk: int) -> float:
+    wrong = 0
+    ev = CSGEvaluator(p)
     with torch.no_grad():
-        for p in sets:
-            wrong = 0
-            ev = CSGEvaluator(p)
-            for i in range(0, len(samples.points), chunk):
-                pts = samples.points[i:i + chunk].to(p.device, p.center.dtype)
-                phi_pos, _, phi_neg, _ = ev.phi_min(*ev.halfspaces(pts))
-                occ = indicator(phi_pos)
-                if p.k_neg:
-                    occ = torch.relu(occ - indicator(phi_neg))
-                lab = samples.labels[i:i + chunk].to(p.device) >= 0.5
-                wrong += int(((occ >= 0.5) != lab).sum())
-            out.append(wrong / len(samples.points))
-    return out[0] if not prims.batch_shape else np.asarray(out)
+        for i in range(0, len(samples.points), chunk):
+            pts = samples.points[i:i + chunk].to(p.device, p.center.dtype)
+            phi_pos, _, phi_neg, _ = ev.phi_min(*ev.halfspaces(pts))
+            occ = indicator(phi_pos)
+            if p.k_neg:
+                occ = torch.relu(occ - indicator(phi_neg))
+            lab = samples.labels[i:i + chunk].to(p.device) >= 0.5
+            wrong += int(((occ >= 0.5) != lab).sum())
+    return wrong / len(samples.points)

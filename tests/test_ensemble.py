@@ -89,6 +89,16 @@ def test_misclassified_equals_dense_occupancy(frames):
         assert abs(misclassified(p, s, chunk=777) - dense) <= 2 / len(s)  # a boundary sample may round
 
 
+def test_misclassified_of_a_zoo_in_one_pass_equals_each_alone(frames, monkeypatch):
+    """The kernel's count over a list of sets (one pass) against the evaluator, set by set."""
+    s = make_samples(frames[1], n_free=5000, seed=0)
+    sets = [random_start(k, n, seed=k + n, samples=s) for k, n in ((12, 0), (24, 8), (36, 12))]
+    together = misclassified(sets, s)
+    monkeypatch.setattr(_cscan, "load", lambda: None)
+    alone = [misclassified(p, s) for p in sets]
+    assert together.shape == (3,) and np.abs(together - np.asarray(alone)).max() <= 2 / len(s)
+
+
 @pytest.fixture(scope="module")
 def frames():
     return [load_sample(n).resized(48, 64) for n in ("room_000", "room_001")]
