@@ -93,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     phase = {k: statistics.median(v) for k, v in phases.items()}
     phase["rest"] = med["kluger"] - sum(phase.values())
     out = {
-        "bench": "score", "k_total": 36, "k_neg": 12, "size": [320, 240], "polish_steps": args.steps,
+        "bench": "score", "k_total": 36, "k_neg": 12, "size": [240, 320], "polish_steps": args.steps,
         "seconds_median": med["kluger"], "seconds_median_ray": med["ray"],
         "seconds_median_fallback": med["kluger_fallback"], "kluger_over_ray": med["kluger"] / med["ray"],
         "fallback_over_kluger": med["kluger_fallback"] / med["kluger"] if med["kluger_fallback"] else None,
