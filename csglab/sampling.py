@@ -161,6 +161,12 @@ class Samples:
                    normalisation=Normalisation(center=np.zeros(3), scale=1.0), camera=None,
                    frame_shape=(0, 0))
 
+    def __getstate__(self) -> dict:
+        """Pickled without the spatial-order cache (`in_spatial_order` rebuilds it)."""
+        state = self.__dict__.copy()
+        state.pop("_spatial", None)
+        return state
+
     def in_spatial_order(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``points``, ``labels`` and ``kind`` (as int8) permuted by `spatial_order`, computed once and
         kept while those three tensors are the same objects, unmodified (every polish of an ensemble
