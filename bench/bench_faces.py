@@ -48,7 +48,7 @@ from csglab.losses import LossWeights
 
 
 def _configs(k_totals: list[int], faces12: list[int]) -> list[Config]:
-    return [*faces.sweep_configs(k_totals), *faces.sweep_configs(faces12, faces=12)]
+    return [*faces.sweep_configs(k_totals), *(faces.sweep_configs(faces12, faces=12) if faces12 else [])]
 
 
 def _frames(rooms: int, real: bool) -> list[str]:
