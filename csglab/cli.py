@@ -395,8 +395,9 @@ def _add_train_zoo_parser(sub: Any) -> None:
 
 def run_train_zoo(args: argparse.Namespace) -> int:
     """``csglab train-zoo``: `csglab.train.train_zoo`, then one line per model. Under ``torchrun
-    --nproc-per-node N`` it trains data-parallel (`csglab.train.distributed`); rank 0 prints."""
-    from csglab.train import TrainConfig, distributed, train_zoo
+    --nproc-per-node N`` it trains data-parallel (`csglab.ddp.distributed`); rank 0 prints."""
+    from csglab.ddp import distributed
+    from csglab.train import TrainConfig, train_zoo
 
     if args.threads is not None:
         torch.set_num_threads(args.threads)

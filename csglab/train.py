@@ -17,8 +17,8 @@ and at the end, with the optimiser and random-generator state, so `train(..., re
 continues a run bit-for-bit as if it had not stopped.
 
 Several processes (DistributedDataParallel). Under ``torchrun --nproc-per-node N`` (or any launcher
-that sets ``WORLD_SIZE``, ``RANK``, ``MASTER_ADDR`` / ``MASTER_PORT``), `distributed` opens the process
-group (gloo on CPU, nccl on CUDA, one GPU per ``LOCAL_RANK``) and `train` / `train_zoo` run
+that sets ``WORLD_SIZE``, ``RANK``, ``MASTER_ADDR`` / ``MASTER_PORT``), `csglab.ddp.distributed` opens
+the process group (gloo on CPU, nccl on CUDA, one GPU per ``LOCAL_RANK``) and `train` / `train_zoo` run
 data-parallel, unchanged otherwise: every rank draws the same global batch of ``batch`` scenes from the
 run's generator, with one view seed per image, and builds and runs only its contiguous share
 (``batch·r/N`` to ``batch·(r+1)/N``); DDP averages the gradients, each rank's loss being weighted by
@@ -31,8 +31,8 @@ read them, another machine's first rank before the rest, so a cache is shared or
 BatchNorm: ResNet-18's BatchNorm2d normalises by the statistics of the batch it sees, so N ranks
 each normalising by their own share would train another network than one process on the whole batch
 (and rank 0's running statistics would be those of its share). Under DDP the encoder's BatchNorm2d
-layers become `GlobalBatchNorm2d`: the mean and variance of the *global* batch, summed over the ranks
-by a differentiable all-reduce (torch's SyncBatchNorm does the same on GPUs only; this one runs on gloo
+layers become `csglab.ddp.GlobalBatchNorm2d`: the mean and variance of the *global* batch, summed over the
+ranks by a differentiable all-reduce (torch's SyncBatchNorm does the same on GPUs only; this one runs on gloo
 and nccl alike), so one DDP step equals one single-process step on the same global batch to float
 tolerance. tests/test_train.py checks it with 2 CPU processes in float32: gradients agree to 3e-7
 relative, weights to 5e-6 (a fortieth of one AdamW step), where per-rank statistics are off by 3e-2
@@ -49,8 +49,7 @@ import hashlib
 import json
 import os
 import time
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
@@ -58,12 +57,20 @@ from typing import TYPE_CHECKING, Any, TypeVar
 import numpy as np
 import torch
 import torch.distributed as dist
-from torch import Tensor, nn
+from torch import Tensor
 from torch.nn.parallel import DistributedDataParallel
 
 from csglab.atomic import atomic_path
 from csglab.augment import Crop, ScenePool, augment_frame, random_crop, scene_pool, view_samples
 from csglab.data import Camera, RGBDFrame, cache_dir, load_frame_dir, load_nyu_mat, nyu_split
+from csglab.ddp import (
+    GlobalBatchNorm2d,
+    distributed,
+    global_batchnorm,
+    rank0_first,
+    rank_world,
+    sum_over_ranks,
+)
 from csglab.losses import LossWeights, loss_terms
 from csglab.net import (
     PrimitiveNet,
@@ -203,129 +210,6 @@ def load_scene_set(n: int, size: tuple[int, int] = (120, 160), split: str = "tra
         with atomic_path(path) as tmp:
             torch.save(out.to_dict(), tmp)
     return out
-
-
-# ------------------------------------------------------------------------------ several processes
-
-
-@contextmanager
-def distributed(device: str | torch.device | None = None) -> Iterator[tuple[int, int]]:
-    """The process group that torchrun's environment asks for: with ``WORLD_SIZE`` > 1 (and ``RANK``,
-    ``MASTER_ADDR``, ``MASTER_PORT``; ``LOCAL_RANK`` picks the GPU) it opens one, gloo on CPU or nccl on
-    CUDA (``device`` as `pick_device`), and closes it at the end. Yields (rank, world size): (0, 1)
-    outside torchrun. A group already open (the caller's) is used as it is and left open."""
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    if world <= 1 or dist.is_initialized():
-        yield _rank_world()
-        return
-    cuda = pick_device(device).type == "cuda"
-    if cuda:
-        torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
-    dist.init_process_group("nccl" if cuda else "gloo")
-    try:
-        yield _rank_world()
-    finally:
-        dist.destroy_process_group()
-
-
-def _rank_world() -> tuple[int, int]:
-    """(rank, world size) of the open process group, (0, 1) without one."""
-    if dist.is_available() and dist.is_initialized():
-        return dist.get_rank(), dist.get_world_size()
-    return 0, 1
-
-
-def _rank0_first(fn: Callable[[], T], share: bool) -> T:
-    """``fn()`` on rank 0; then its result is sent to every rank (``share``), or the other ranks call
-    ``fn()`` themselves, finding what rank 0 has just written (a cache); on another machine, whose
-    cache may not be shared, its first rank (``LOCAL_RANK`` 0) calls it before the rest, so that one
-    process at a time writes a cache. Without a process group: ``fn()``. An exception on rank 0 is
-    raised on every rank, so that none waits for a stopped peer."""
-    rank, world = _rank_world()
-    if world == 1:
-        return fn()
-    box: list[Any] = [None]
-    if rank == 0:
-        try:
-            value = fn()
-            box[0] = (None, value if share else None)
-        except Exception as e:  # re-raised below, on every rank
-            box[0] = (e, None)
-    dist.broadcast_object_list(box, src=0)
-    error, sent = box[0]
-    if error is not None:
-        raise error
-    if share:
-        return value if rank == 0 else sent
-    first_here = rank != 0 and int(os.environ.get("LOCAL_RANK", rank)) == 0
-    if first_here:
-        value = fn()
-    dist.barrier()
-    return value if rank == 0 or first_here else fn()
-
-
-def _sum_over_ranks(values: list[float], device: torch.device) -> list[float]:
-    """The sum over the ranks of each value (the values themselves without a process group)."""
-    if _rank_world()[1] == 1:
-        return values
-    t = torch.tensor(values, dtype=torch.float64, device=device)
-    dist.all_reduce(t)
-    return t.tolist()
-
-
-class _AllSum(torch.autograd.Function):
-    """Σ over the ranks of ``group``, differentiable: the gradient of a sum over the ranks is the sum
-    over the ranks of the gradients (each rank's loss depends on every rank's input through it)."""
-
-    @staticmethod
-    def forward(ctx: Any, x: Tensor, group: Any) -> Tensor:
-        ctx.group = group
-        out = x.clone()
-        dist.all_reduce(out, group=group)
-        return out
-
-    @staticmethod
-    def backward(ctx: Any, grad: Tensor) -> tuple[Tensor, None]:
-        out = grad.clone()
-        dist.all_reduce(out, group=ctx.group)
-        return out, None
-
-
-class GlobalBatchNorm2d(nn.BatchNorm2d):
-    """BatchNorm2d whose training statistics are the global batch's, over the ranks of ``group``:
-    μ = Σx / n and σ² = Σ(x − μ)² / n over all ranks' n pixels per channel (two all-reduces),
-    y = (x − μ) / √(σ² + ε) · γ + β, computed in float32 and returned in x's dtype; the running
-    statistics move as BatchNorm2d's do (by ``momentum``, with the unbiased σ²·n/(n − 1)). Eval mode:
-    BatchNorm2d. Same parameters and buffers as BatchNorm2d (`_global_batchnorm` swaps the class)."""
-
-    group: Any = None
-
-    def forward(self, x: Tensor) -> Tensor:
-        if not self.training:
-            return super().forward(x)
-        xf = x.float()
-        local = torch.cat((xf.sum((0, 2, 3)), xf.new_tensor([xf.numel() / xf.shape[1]])))
-        total = _AllSum.apply(local, self.group)
-        n = total[-1]
-        mean = total[:-1] / n
-        d = xf - mean[:, None, None]
-        var = _AllSum.apply((d * d).sum((0, 2, 3)), self.group) / n
-        y = d * (torch.rsqrt(var + self.eps) * self.weight)[:, None, None] + self.bias[:, None, None]
-        with torch.no_grad():
-            self.num_batches_tracked.add_(1)
-            m = 1.0 / float(self.num_batches_tracked) if self.momentum is None else self.momentum
-            self.running_mean.lerp_(mean, m)
-            self.running_var.lerp_(var * n / (n - 1), m)
-        return y.to(x.dtype)
-
-
-def _global_batchnorm(model: nn.Module, group: Any) -> None:
-    """In place: every BatchNorm2d of ``model`` normalises by the global batch of ``group`` (becomes a
-    `GlobalBatchNorm2d`, its parameters and buffers kept); ``group=None`` makes them BatchNorm2d again."""
-    for m in model.modules():
-        if isinstance(m, nn.BatchNorm2d):
-            m.__class__ = nn.BatchNorm2d if group is None else GlobalBatchNorm2d
-            m.group = group
 
 
 # ------------------------------------------------------------------------------ training
@@ -508,10 +392,10 @@ def _scene_set(config: TrainConfig, split: str, progress: bool) -> SceneSet:
     """``config``'s training (``split="train"``) or validation scenes (`load_scene_set`), rank 0 first:
     it may generate them into the cache, which the other ranks then read."""
     n = config.scenes if split == "train" else config.val_scenes
-    return _rank0_first(functools.partial(
+    return rank0_first(functools.partial(
         load_scene_set, n, config.size, split, config.source, config.pool_surface, config.pool_free,
         config.seed, config.epsilon, config.nyu_mat, config.nyu_splits,
-        progress=progress and _rank_world()[0] == 0), share=False)
+        progress=progress and rank_world()[0] == 0), share=False)
 
 
 def _resume_point(path: Path, config: TrainConfig, force: bool, resume: bool) -> dict[str, Any] | None:
@@ -558,11 +442,11 @@ def train(config: TrainConfig, out_dir: str | os.PathLike, *, force: bool = Fals
     from tqdm.auto import tqdm
 
     path = Path(out_dir) / CHECKPOINT_NAME
-    rank, world = _rank_world()
+    rank, world = rank_world()
     if config.batch < world:
         raise ValueError(f"batch {config.batch} is smaller than the {world} ranks: each needs an image")
     dev = pick_device(device)
-    ckpt = _rank0_first(functools.partial(_resume_point, path, config, force, resume), share=True)
+    ckpt = rank0_first(functools.partial(_resume_point, path, config, force, resume), share=True)
     model = PrimitiveNet(config.k_total, config.k_neg, config.faces, config.mode, seed=config.seed)
     gen = torch.Generator().manual_seed(config.seed + 1)
     history: dict[str, list[dict[str, float]]] = {"train": [], "val": []}
@@ -582,7 +466,7 @@ def train(config: TrainConfig, out_dir: str | os.PathLike, *, force: bool = Fals
     runner: PrimitiveNet | DistributedDataParallel = model
     if world > 1:
         group = dist.new_group()
-        _global_batchnorm(model, group)
+        global_batchnorm(model, group)
         runner = DistributedDataParallel(model)
     opt = _optimizer(model, config)
     if ckpt is not None:
@@ -614,7 +498,7 @@ def train(config: TrainConfig, out_dir: str | os.PathLike, *, force: bool = Fals
             terms = batch_loss(runner, make_batch(scenes, index[lo:hi], views, config, config.augment), dev,
                                config.amp)
             loss = terms["total"] * (share * world)  # DDP averages over the ranks
-            (value,) = _sum_over_ranks([float(terms["total"].detach()) * share], dev)
+            (value,) = sum_over_ranks([float(terms["total"].detach()) * share], dev)
             if not np.isfinite(value):
                 raise ValueError(f"train: the loss became NaN/inf at step {step}")
             opt.zero_grad(set_to_none=True)
@@ -629,7 +513,7 @@ def train(config: TrainConfig, out_dir: str | os.PathLike, *, force: bool = Fals
             bar.set_postfix(loss=f"{value:.4f}", refresh=False)
             bar.update(1)
             late = config.minutes is not None and time.perf_counter() - start >= 60 * config.minutes
-            out_of_time = _sum_over_ranks([float(late and rank == 0)], dev)[0] > 0  # rank 0's clock decides
+            out_of_time = sum_over_ranks([float(late and rank == 0)], dev)[0] > 0  # rank 0's clock decides
             last = step == config.steps or out_of_time
             if val_batches and (step % config.val_every == 0 or last):
                 v = validate(model, val_batches, dev, config.amp)
@@ -646,7 +530,7 @@ def train(config: TrainConfig, out_dir: str | os.PathLike, *, force: bool = Fals
     if group is not None:
         dist.barrier()
         dist.destroy_process_group(group)
-        _global_batchnorm(model, None)
+        global_batchnorm(model, None)
     model.eval()
     return TrainResult(model, path, history, config, step, time.perf_counter() - start,
                        images / t_run if t_run else 0.0)
@@ -711,8 +595,8 @@ def train_zoo(out_dir: str | os.PathLike, configs: Sequence[Config] | None = Non
     if minutes_per_model is not None:
         base = replace(base, steps=10 ** 9, minutes=float(minutes_per_model))
     root = Path(out_dir)
-    _rank0_first(functools.partial(_zoo_folder, root), share=True)
-    rank, world = _rank_world()
+    rank0_first(functools.partial(_zoo_folder, root), share=True)
+    rank, world = rank_world()
 
     def write(path: Path, payload: dict[str, Any]) -> None:
         if rank == 0:
@@ -725,7 +609,7 @@ def train_zoo(out_dir: str | os.PathLike, configs: Sequence[Config] | None = Non
         for c in zoo:
             folder = checkpoint_path(root, c).parent
             cfg = replace(base, k_total=c.k_total, k_neg=c.k_neg, faces=c.faces, mode=None)
-            done, resume, cfg = _rank0_first(functools.partial(_zoo_plan, folder, cfg), share=True)
+            done, resume, cfg = rank0_first(functools.partial(_zoo_plan, folder, cfg), share=True)
             if done is not None:
                 index["models"][c.name] = {"status": "done before", **done}
             else:

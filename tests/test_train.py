@@ -204,7 +204,7 @@ def _ddp_worker(rank: int, port: int, cfg: dict, out: str) -> None:
         dist.barrier()
         tr.train(replace(config, steps=3), Path(out, "resumed"), resume=True, progress=False, device="cpu")
         tr.train(replace(config, steps=3), Path(out, "fresh3"), progress=False, device="cpu")
-        tr._global_batchnorm = lambda model, group: None
+        tr.global_batchnorm = lambda model, group: None
         tr.train(config, Path(out, "local"), progress=False, device="cpu")
 
 
