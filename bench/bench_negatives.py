@@ -16,10 +16,13 @@ AbsRel, SegAcc, Neg_per_pos, and two measures of what the negatives do:
 Stages: ``screen`` runs every reading at (12, 4) and (24, 8) and the controls (12, 0), (24, 0), (8, 0),
 (16, 0) on 8 rooms and the four object scenes, seed 0; ``rooms`` runs ``--readings`` at (12, 4) and
 (24, 8) and the controls on all 24 data_samples rooms with seeds 0 and 1 and on the real NYU frame
-(when present) with seeds 0–2. Frames are resized to ``--size`` (height×width, default 120x160) to fit
-this machine. Each finished run is appended to ``--log`` (JSON lines) and is not redone, so a stage
-can be stopped and resumed. Prints one JSON object: per (reading, configuration) means, and paired
-differences against (K, 0) and (K − K−, 0) on the same frame and seed (mean and wins).
+(when present) with seeds 0–2; ``objects`` runs ``--readings`` at every ``--configs`` (default the small
+budgets where one negative replaces several positives: 2:1, 3:1, 4:1, 8:2, 12:4) with their (K, 0) and
+(K − K−, 0) controls on the four object scenes with seeds 0–2. Frames are resized to ``--size``
+(height×width, default 120x160) to fit this machine. Each finished run is appended to ``--log`` (JSON
+lines) and is not redone, so a stage can be stopped and resumed. Prints one JSON object: per (reading,
+configuration) means, and paired differences against (K, 0) and (K − K−, 0) on the same frame and seed
+(mean and wins).
 """
 
 from __future__ import annotations
@@ -36,6 +39,12 @@ from csglab.negatives import READINGS, fit_and_measure, summarise
 
 OBJECTS = ["box_with_hole", "cube_minus_cube", "donut", "table"]
 NEG_CONFIGS = [(12, 4), (24, 8)]
+OBJECT_CONFIGS = [(2, 1), (3, 1), (4, 1), (8, 2), (12, 4)]
+
+
+def _pairs(text: str) -> list[tuple[int, int]]:
+    """"12:4,24:8" -> [(12, 4), (24, 8)]."""
+    return [tuple(int(v) for v in c.split(":")) for c in text.split(",") if c]
 
 
 def _frame(name: str, size: tuple[int, int]):
@@ -65,7 +74,7 @@ def _key(r: dict) -> tuple:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--stage", choices=("screen", "rooms"), default="screen")
+    ap.add_argument("--stage", choices=("screen", "rooms", "objects"), default="screen")
     ap.add_argument("--readings", default=",".join(READINGS), help="comma-separated names (see READINGS)")
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--size", default="120x160", help="height x width of the frames")
@@ -74,6 +83,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", default=None, help="comma-separated frame names (override the stage's)")
     ap.add_argument("--log", type=Path, default=None)
     ap.add_argument("--controls", default="8:0,12:0,16:0,24:0", help="the (K, 0) controls, comma-separated")
+    ap.add_argument("--configs", default=None,
+                    help="K:K- configurations with negatives (default 12:4,24:8; objects: "
+                         "2:1,3:1,4:1,8:2,12:4)")
     ap.add_argument("--summary-only", action="store_true",
                     help="summarise the log's finished runs, run nothing")
     args = ap.parse_args(argv)
@@ -89,6 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     rooms = [n for n in list_samples() if n.startswith("room_")]
     if args.stage == "screen":
         frames = [(f, [0]) for f in rooms[:8] + OBJECTS]
+    elif args.stage == "objects":
+        frames = [(f, [0, 1, 2]) for f in OBJECTS]
     else:
         frames = [(f, [0, 1]) for f in rooms]
         if load_real_frame() is not None:
@@ -101,10 +115,13 @@ def main(argv: list[str] | None = None) -> int:
         for line in log.read_text().splitlines():
             r = json.loads(line)
             done[_key(r)] = r
-    controls = [tuple(int(v) for v in c.split(":")) for c in args.controls.split(",") if c]
+    configs = _pairs(args.configs or "") or (OBJECT_CONFIGS if args.stage == "objects" else NEG_CONFIGS)
+    controls = _pairs(args.controls)
+    if args.stage == "objects":  # each configuration's own controls, (K, 0) and (K − K−, 0)
+        controls = sorted({c for k, kn in configs for c in ((k, 0), (k - kn, 0))})
     runs_of = [(k, kn, "control") for k, kn in controls]
-    runs_of += [(k, kn, reading) for reading in readings for k, kn in NEG_CONFIGS]
-    if args.stage == "screen":  # controls first, then one reading after another over all frames
+    runs_of += [(k, kn, reading) for reading in readings for k, kn in configs]
+    if args.stage in ("screen", "objects"):  # controls first, then one reading after another over all frames
         jobs = [(name, k, kn, reading, seed, args.steps, size, args.n_free)
                 for k, kn, reading in runs_of for name, seeds in frames for seed in seeds]
     else:  # frame by frame (seed 0 first), so that what has finished is complete and paired
