@@ -34,7 +34,8 @@ from csglab.net import PrimitiveNet, predict_start
 from csglab.primitives import Primitives
 from csglab.render import render
 from csglab.sampling import Samples, make_samples
-from csglab.train import TrainConfig, batch_loss, load_scene_set, make_batch, train
+from csglab.scenes import load_scene_set
+from csglab.train import TrainConfig, batch_loss, make_batch, train
 
 
 def polish_and_score(start: Primitives, frame: RGBDFrame, samples: Samples, steps: int, seed: int = 0

@@ -14,7 +14,8 @@ import torch
 from csglab import synth
 from csglab.net import load_checkpoint, predict_start
 from csglab.sampling import make_samples
-from csglab.train import TrainConfig, load_scene_set, template_start, train
+from csglab.scenes import load_scene_set
+from csglab.train import TrainConfig, template_start, train
 
 H, W = 48, 64
 
