@@ -33,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    from csglab import _cmetrics, metrics
+    from csglab import _cmetrics, metrics, oa
     from csglab.data import load_sample
     from csglab.fit import polish, random_start
     from csglab.sampling import make_samples
@@ -60,9 +60,9 @@ def main(argv: list[str] | None = None) -> int:
         return wrapper
 
     # Per-phase timing by wrapping the module's own functions (the values are unchanged).
-    for name, attr in (("render", "render"), ("oa_mesh_and_near", "_surface_and_near"),
-                       ("oa_kluger", "_kluger_oa"), ("neg_per_pos", "neg_per_pos")):
-        setattr(metrics, attr, timed(name, getattr(metrics, attr)))
+    for module, name, attr in ((metrics, "render", "render"), (oa, "oa_mesh_and_near", "_surface_and_near"),
+                               (oa, "oa_kluger", "_kluger_oa"), (metrics, "neg_per_pos", "neg_per_pos")):
+        setattr(module, attr, timed(name, getattr(module, attr)))
 
     def run(mode: str) -> float:
         record[0] = mode == "kluger"

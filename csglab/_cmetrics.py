@@ -19,7 +19,7 @@ distance so far, so it is exact. For the distance to the whole mesh, a `Grid` of
 voxels (each holds its triangles) answers first: the voxels within two of the point's are searched, and
 the answer is exact once it lies within them; otherwise the forest finishes from there.
 
-Kluger's distance follows `csglab.metrics._kluger_oa` point by point: the segment to the camera is
+Kluger's distance follows `csglab.oa._kluger_oa` point by point: the segment to the camera is
 clipped to every sharp polytope, the primitives are visited farthest exit first while their exit can
 still raise d_OA, a clipped piece that the sharp bounds of the other primitives show off the CSG surface
 (buried or carved away throughout) is skipped, and Newton's method from its ends finds the crossings.
@@ -892,7 +892,7 @@ def mesh_distance(f: Forest, g: Grid, points: np.ndarray, rings: int = 2) -> np.
 
 def kluger(p: Polytopes, points: np.ndarray, origin: np.ndarray, d_near: np.ndarray, f: Forest,
            on_tol: float, widen: float, iters: int, tol: float) -> np.ndarray:
-    """max(d_near, d_occ) (N,) per point, as `csglab.metrics._kluger_oa` (the forest's segments are the
+    """max(d_near, d_occ) (N,) per point, as `csglab.oa._kluger_oa` (the forest's segments are the
     face labels)."""
     pts, o, dn = _f64(points), _f64(origin), _f64(d_near)
     out = torch.empty(len(pts), dtype=torch.float64)

@@ -41,7 +41,7 @@ from torch import Tensor
 
 from csglab import _ctrace
 from csglab.csg import CSGEvaluator
-from csglab.data import Camera
+from csglab.data import Camera, RGBDFrame
 from csglab.mesh import positive_vertices
 from csglab.primitives import Primitives
 
@@ -80,6 +80,17 @@ class Rendering:
     @property
     def hit_fraction(self) -> float:
         return float(self.mask.mean())
+
+
+def check_scorable(frame: RGBDFrame, rendering: Rendering) -> None:
+    """Raise ValueError unless ``rendering`` is one image at ``frame``'s size (what scoring it needs)."""
+    if not isinstance(frame, RGBDFrame) or not isinstance(rendering, Rendering):
+        raise ValueError("evaluate needs an RGBDFrame and a Rendering")
+    if rendering.depth.ndim != 2:
+        raise ValueError(f"evaluate scores one rendering, got batch shape {rendering.depth.shape[:-2]}")
+    if rendering.shape != (frame.height, frame.width):
+        raise ValueError(f"rendering is {rendering.shape[1]}x{rendering.shape[0]} but the frame is "
+                         f"{frame.width}x{frame.height}: render at the frame's size")
 
 
 def camera_rays(camera: Camera) -> tuple[Tensor, Tensor]:

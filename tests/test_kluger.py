@@ -7,7 +7,8 @@ from kluger_reference import box_frame, calc_auc, cuboid_oa
 
 from csglab import Primitives, _cmetrics
 from csglab.data import Camera
-from csglab.metrics import AUC_THRESHOLDS, aggregate, auc, evaluate, oa_distances
+from csglab.metrics import AUC_THRESHOLDS, aggregate, auc, evaluate
+from csglab.oa import oa_distances
 from csglab.render import render
 from csglab.sampling import backproject, normalise
 

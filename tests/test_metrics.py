@@ -15,18 +15,8 @@ from skimage.measure import marching_cubes
 from csglab import Primitives, _cmetrics
 from csglab.csg import sdf as csg_sdf
 from csglab.data import Camera, RGBDFrame
-from csglab.metrics import (
-    KEYS,
-    _closest_on_triangles,
-    _overlap_radii,
-    absrel,
-    evaluate,
-    neg_per_pos,
-    oa_distances,
-    point_mesh_distance,
-    seg_acc,
-    surface_mesh,
-)
+from csglab.metrics import KEYS, _overlap_radii, absrel, evaluate, neg_per_pos, seg_acc
+from csglab.oa import _closest_on_triangles, oa_distances, point_mesh_distance, surface_mesh
 from csglab.render import Rendering, render
 from csglab.sampling import backproject, gt_normals, normalise
 
