@@ -50,7 +50,7 @@ import torch
 from torch import Tensor
 
 from csglab import _cscan
-from csglab.primitives import SIGMA, Primitives, check_points, face_bias, indicator, lse
+from csglab.primitives import SIGMA, Primitives, check_points, concat_sets, face_bias, indicator, lse
 from csglab.sampling import KIND_FREE
 
 TERMS = ("sample", "surface", "hidden", "overlap", "unique", "guidance", "localisation", "manhattan")
@@ -364,8 +364,7 @@ def loss_terms_sets(sets: list[Primitives], points: Tensor, labels: Tensor, kind
         raise ValueError("loss_terms_sets needs unbatched primitive sets with one number of faces")
     if _cscan.load() is None or points.device.type != "cpu":
         raise ValueError("loss_terms_sets runs on the CPU with the C scan kernel")
-    normals, offsets, center, delta = (torch.cat([getattr(p, a) for p in sets])
-                                       for a in ("normals", "offsets", "center", "sharpness"))
+    normals, offsets, center, delta = concat_sets(sets)
     sizes = [p.k_total for p in sets]
     owner = torch.repeat_interleave(torch.arange(len(sets)), torch.tensor(sizes))
     is_pos = torch.cat([torch.arange(p.k_total) < p.k_pos for p in sets])

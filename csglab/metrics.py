@@ -41,7 +41,7 @@ from csglab import _cscan
 from csglab.csg import CSGEvaluator, max_face_labels
 from csglab.data import RGBDFrame
 from csglab.oa import oa_distances
-from csglab.primitives import SIGMA, Primitives, face_bias, indicator
+from csglab.primitives import SIGMA, Primitives, concat_sets, face_bias, indicator
 from csglab.render import Rendering, bounding_spheres, check_scorable, render
 from csglab.sampling import Normalisation, Samples, gt_normals
 
@@ -237,8 +237,7 @@ def _misclassified_c(sets: list[Primitives], samples: Samples) -> list[float]:
     free = torch.zeros(len(pts), dtype=torch.bool)  # only splits the squared errors, not the count
     for idx in groups.values():
         group = [sets[i].to(torch.float32) for i in idx]
-        n, d, c, dl = (torch.cat([getattr(p, a) for p in group]) for a in ("normals", "offsets", "center",
-                                                                            "sharpness"))
+        n, d, c, dl = concat_sets(group)
         o = _cscan.scan(pts, lab, free, n, face_bias(n, d, c), dl, c, [p.k_pos for p in group], SIGMA, 1, 1.0,
                         sizes=[p.k_total for p in group])
         for i, v in zip(idx, o["values"][:, 5].tolist(), strict=True):

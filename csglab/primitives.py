@@ -443,6 +443,13 @@ class Primitives:
         return indicator(self.phi(points), sigma)
 
 
+def concat_sets(sets: list[Primitives]) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Several unbatched primitive sets of one face count, end to end along the primitive axis:
+    (normals, offsets, center, sharpness) with Σ k_total rows (the scan kernel's layout for S sets)."""
+    fields = ("normals", "offsets", "center", "sharpness")
+    return tuple(torch.cat([getattr(p, a) for p in sets]) for a in fields)
+
+
 def face_bias(normals: Tensor, offsets: Tensor, center: Tensor) -> Tensor:
     """b_i = d_i − n_i·c, so that h_i(x) = n_i·x + b_i: (*batch, K, f)."""
     return offsets - (normals * center[..., None, :]).sum(-1)
