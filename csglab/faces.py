@@ -32,7 +32,8 @@ polytopes overlap with positive volume, the linear-programme test of `csglab.met
 the model's counts, AbsRel, normals and SegAcc; `read_log` reads the same table from
 bench/bench_faces.py's JSON-lines log. `summary`, `optimum` (with `optimum_spread`: how often each K− wins
 when the frames are resampled; `paper_optimum`: the paper's), `carving_gain` (K− more primitives as
-negatives or as positives, paired on the same frames) and `compare_faces` aggregate it; `labels_figure`,
+negatives or as positives, paired on the same frames), `labels_at_fixed_k_pos` (labels as negatives are
+added to a fixed K+) and `compare_faces` aggregate it; `labels_figure`, `k_pos_figure`,
 `interactions_figure`, `ratio_figure` draw it; `model_figure` / `model_app` (the theory's slider plot) and
 `fit_figure` / `fit_app` (one fit's labels, count against bound and depth error, sliders for K_total, K−
 and faces over fits computed once) are pure figure functions and the ipywidgets apps around them.
@@ -370,6 +371,38 @@ def carving_gain(table: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def labels_at_fixed_k_pos(table: pd.DataFrame) -> pd.DataFrame:
+    """Label counts as negatives are *added* to a fixed number of positives: the bound's factor (1 + K−)
+    at fixed K+. The sweep's grid holds several configurations with one K+ = K_total − K− (12:0, 24:12
+    and 36:24 all have K+ = 12); with `csglab.fit.random_start`'s shared positives and the default loss
+    they have the same positives' start. One row per (faces, k_pos, k_neg) whose K+ appears with at
+    least two K−: mean labels, bound, AbsRel and SegAcc over the frames, ``frames``, and ``rises``: the
+    share of frames where the count is above that of the next smaller K− at the same K+ (NaN for the
+    smallest), paired by frame."""
+    _need(table, ("frame", "n_face_labels", "face_label_bound", "absrel", "seg_acc"))
+    import pandas as pd
+
+    t = table.assign(k_pos=table.k_total - table.k_neg)
+    rows = []
+    for (f, kp), g in t.groupby(["faces", "k_pos"]):
+        by = g.pivot_table(index="frame", columns="k_neg", values="n_face_labels")
+        if by.shape[1] < 2:
+            continue
+        prev = None
+        for n in by.columns:
+            gn = g[g.k_neg == n]
+            both = by[[n, prev]].dropna() if prev is not None else None
+            rows.append({"faces": int(f), "k_pos": int(kp), "k_neg": int(n), "k_total": int(kp + n),
+                         "n_face_labels": gn.n_face_labels.mean(),
+                         "face_label_bound": gn.face_label_bound.mean(), "absrel": gn.absrel.mean(),
+                         "seg_acc": gn.seg_acc.mean(), "frames": len(gn),
+                         "rises": np.nan if both is None else float((both[n] > both[prev]).mean())})
+            prev = n
+    cols = ["faces", "k_pos", "k_neg", "k_total", "n_face_labels", "face_label_bound", "absrel", "seg_acc",
+            "frames", "rises"]
+    return pd.DataFrame(rows, columns=cols)
+
+
 def compare_faces(table: pd.DataFrame, a: int = 6, b: int = 12) -> pd.DataFrame:
     """``a``- against ``b``-face fits at equal (K_total, K−) on the frames both have: mean AbsRel,
     SegAcc and labels of each and the differences b − a (paper: 12 faces better on LAION, R→S AbsRel
@@ -464,6 +497,28 @@ def labels_figure(table: pd.DataFrame, faces: int = 6) -> Figure:
         ax.set_yscale("log")
 
     return _per_k_figure(table, faces, "distinct face labels", draw)
+
+
+def k_pos_figure(table: pd.DataFrame, faces: int = 6) -> Figure:
+    """Mean distinct labels against K− at fixed K+ (`labels_at_fixed_k_pos`), one line per K+, each
+    beside its bound f·K+·(1 + K−) (dotted, same colour), log scale."""
+    from matplotlib.figure import Figure
+
+    r = labels_at_fixed_k_pos(table)
+    r = r[r.faces == faces]
+    if r.empty:
+        raise ValueError(f"no K+ with two or more K− among the {faces}-face fits")
+    fig = Figure(figsize=(5.2, 3.4), layout="constrained")
+    ax = fig.subplots()
+    for i, (kp, g) in enumerate(r.groupby("k_pos")):
+        ax.plot(g.k_neg, g.n_face_labels, "o-", color=f"C{i}", label=f"K+ = {kp}")
+        ax.plot(g.k_neg, g.face_label_bound, ":", color=f"C{i}", alpha=0.6)
+    ax.set_yscale("log")
+    ax.set_xlabel("K− added to K+ positives")
+    ax.set_ylabel("distinct face labels")
+    ax.set_title(f"labels at fixed K+ ({faces} faces; dotted: the bound)", fontsize=9)
+    ax.legend(fontsize=7)
+    return fig
 
 
 def interactions_figure(table: pd.DataFrame, faces: int = 6) -> Figure:

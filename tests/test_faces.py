@@ -202,6 +202,23 @@ def test_carving_gain_pairs_each_config_with_its_positives():
     assert faces.carving_gain(pd.DataFrame([r for r in rows if r["k_total"] == 8])).empty  # no base
 
 
+def test_labels_at_fixed_k_pos_pairs_configurations_with_one_k_pos():
+    # K+ = 4 at (4, 0), (8, 4), (12, 8): labels rise on frames f0, f1 and fall on f2 from K− = 4 to 8;
+    # (8, 0) has K+ = 8 alone and gives no row
+    labels = {(4, 0): [10, 10, 10], (8, 4): [20, 22, 30], (12, 8): [25, 30, 28], (8, 0): [15, 15, 15]}
+    rows = [{"frame": f"f{i}", "k_total": k, "k_neg": n, "faces": 6, "n_face_labels": v[i],
+             "face_label_bound": 6 * (k - n) * (1 + n), "absrel": 0.05, "seg_acc": 0.8}
+            for (k, n), v in labels.items() for i in range(3)]
+    r = faces.labels_at_fixed_k_pos(pd.DataFrame(rows))
+    assert list(r.k_pos) == [4, 4, 4] and list(r.k_neg) == [0, 4, 8] and list(r.k_total) == [4, 8, 12]
+    assert r.n_face_labels.tolist() == pytest.approx([10, 24, 83 / 3])
+    assert np.isnan(r.rises[0]) and r.rises[1] == 1.0 and r.rises[2] == pytest.approx(2 / 3)
+    assert r.face_label_bound.tolist() == [24, 120, 216]
+    assert faces.k_pos_figure(pd.DataFrame(rows)).axes[0].get_yscale() == "log"
+    with pytest.raises(ValueError, match="no K\\+ with two"):
+        faces.k_pos_figure(pd.DataFrame([r for r in rows if r["k_total"] == 8]))
+
+
 def test_fit_figure_shows_count_against_bound(study):
     fig = faces.fit_figure(study, 12, 4, 12)
     r = study.row(12, 4, 12)
