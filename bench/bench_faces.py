@@ -25,7 +25,9 @@ Steps: the paper's random-start protocol is 1000 steps (about 10 s a fit here, 1
 fits); the ensemble polishes 200. The default, 300 steps with 50000 free-space samples, ran the 648
 fits of bench/results/faces_rooms.jsonl in 29 minutes (2.6 s a fit, of which about 1.8 s CPU) under
 ``nice -n 19``, one thread, on the shared 2-core machine while others ran benchmarks — the most steps
-that kept the run within about 45 minutes there.
+that kept the run within about 45 minutes there. The paper's protocol, ``--steps 1000``, ran all 648 fits
+into bench/results/faces_rooms_1000steps.jsonl in two sittings (51 minutes of fitting, 4.7 s a fit; about
+23 minutes with ``--jobs 2``); notebook 07 reads that log.
 """
 
 from __future__ import annotations
