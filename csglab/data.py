@@ -180,11 +180,18 @@ class Camera:
         }
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> Camera:
-        """Build from a dict with fx, fy, cx, cy, width, height (+ depth_scale); extra keys ignored."""
+    def from_dict(cls, d: dict[str, Any], what: str = "camera description") -> Camera:
+        """Build from a dict with fx, fy, cx, cy, width, height (+ depth_scale); extra keys ignored.
+        ValueError, naming ``what``, for a non-dict, a missing key or a value that is not a number."""
+        if not isinstance(d, dict):
+            raise ValueError(f"{what} must be an object with fx, fy, cx, cy, width, height")
         missing = [k for k in ("fx", "fy", "cx", "cy", "width", "height") if k not in d]
         if missing:
-            raise ValueError(f"camera description lacks {missing}")
+            raise ValueError(f"{what} lacks {', '.join(missing)} (it needs fx, fy, cx, cy in pixels, "
+                             "width and height; depth_scale is optional)")
+        for k in ("fx", "fy", "cx", "cy", "width", "height", "depth_scale"):
+            if k in d and (isinstance(d[k], bool) or not isinstance(d[k], (int, float))):
+                raise ValueError(f"{what}'s {k} must be a number, got {d[k]!r}")
         return cls(
             fx=float(d["fx"]),
             fy=float(d["fy"]),
@@ -328,7 +335,7 @@ def _read_camera_json(path: str | os.PathLike) -> Camera:
         d = json.loads(p.read_text())
     except json.JSONDecodeError as e:
         raise ValueError(f"camera file {p} is not valid JSON: {e}") from e
-    return Camera.from_dict(d)
+    return Camera.from_dict(d, what=f"camera file {p}")
 
 
 def _read_depth(path: Path, depth_scale: float) -> np.ndarray:

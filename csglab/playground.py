@@ -40,7 +40,15 @@ from PIL import Image
 
 from csglab.atomic import write_bytes
 from csglab.csg import max_face_labels
-from csglab.data import RGBDFrame, list_samples, load_real_frame, load_rgbd, load_sample, real_rgbd_dir
+from csglab.data import (
+    Camera,
+    RGBDFrame,
+    list_samples,
+    load_real_frame,
+    load_rgbd,
+    load_sample,
+    real_rgbd_dir,
+)
 from csglab.fit import polish, random_start
 from csglab.metrics import evaluate
 from csglab.primitives import Primitives
@@ -190,20 +198,17 @@ def _image(data: bytes, what: str) -> Image.Image:
 
 
 def _camera_dict(data: bytes, width: int, height: int) -> dict:
+    """The uploaded camera JSON with the image's width and height where it gives none, checked by
+    `csglab.data.Camera.from_dict`."""
     try:
         d = json.loads(bytes(data).decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
         raise ValueError(f"the camera file is not valid JSON: {e}") from None
     if not isinstance(d, dict):
         raise ValueError("the camera JSON must be an object with fx, fy, cx, cy")
-    missing = [k for k in ("fx", "fy", "cx", "cy") if k not in d]
-    if missing:
-        raise ValueError(f"the camera JSON lacks {', '.join(missing)} (it needs fx, fy, cx, cy in pixels; "
-                         "width, height and depth_scale are optional)")
-    for k in ("fx", "fy", "cx", "cy", "width", "height", "depth_scale"):
-        if k in d and (isinstance(d[k], bool) or not isinstance(d[k], (int, float))):
-            raise ValueError(f"the camera JSON's {k} must be a number, got {d[k]!r}")
-    return {"width": width, "height": height, **d}
+    d = {"width": width, "height": height, **d}
+    Camera.from_dict(d, what="the camera JSON")
+    return d
 
 
 def frame_from_uploads(rgb: bytes, depth: bytes, camera: bytes, name: str = "upload") -> RGBDFrame:

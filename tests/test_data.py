@@ -51,7 +51,7 @@ def test_nyu_camera_constant_and_K():
 def test_camera_dict_round_trip_ignores_extra_keys():
     d = NYU_CAMERA.to_dict() | {"invalid_depth": 0}
     assert Camera.from_dict(d) == NYU_CAMERA
-    with pytest.raises(ValueError, match="lacks"):
+    with pytest.raises(ValueError, match="camera description lacks fy, cx, cy, width, height"):
         Camera.from_dict({"fx": 1.0})
 
 
@@ -170,6 +170,21 @@ def test_load_rgbd_size_mismatch(tmp_path):
 def test_load_rgbd_camera_not_fitting(tmp_path):
     with pytest.raises(ValueError, match="intrinsics do not fit the image"):
         data.load_rgbd(*_write_rgbd(tmp_path, cam=NYU_CAMERA))
+
+
+@pytest.mark.parametrize("camera, message", [
+    ({"fx": None}, "camera file .*camera.json's fx must be a number, got None"),
+    ({"width": True}, "width must be a number, got True"),
+    ({"cy": "12"}, "cy must be a number, got '12'"),
+])
+def test_load_rgbd_camera_values_that_are_not_numbers(tmp_path, camera, message):
+    rgb, depth, cam = _write_rgbd(tmp_path)
+    cam.write_text(json.dumps(json.loads(cam.read_text()) | camera))
+    with pytest.raises(ValueError, match=message):
+        data.load_rgbd(rgb, depth, cam)
+    cam.write_text("[1, 2]")
+    with pytest.raises(ValueError, match="must be an object"):
+        data.load_rgbd(rgb, depth, cam)
 
 
 def test_load_rgbd_nan_npy_depth(tmp_path):
