@@ -79,19 +79,22 @@ def reference_polish(prims: Primitives, points: Tensor, labels: Tensor, kind: Te
     return Primitives.from_flat(raw.detach(), prims.k_total, prims.k_neg, prims.faces, prims.mode)
 
 
+def terms_and_grad(prims: Primitives, terms_fn) -> tuple[dict[str, float], Tensor]:
+    """The loss terms ``terms_fn(prims)`` returns (a dict with "total") as floats, and the gradient of
+    the total with respect to the flat parameter vector (`Primitives.to_flat`)."""
+    raw = prims.to_flat().detach().clone().requires_grad_(True)
+    t = terms_fn(Primitives.from_flat(raw, prims.k_total, prims.k_neg, prims.faces, prims.mode))
+    t["total"].backward()
+    return {k: float(v.detach()) for k, v in t.items()}, raw.grad
+
+
 def compare(prims: Primitives, points: Tensor, labels: Tensor, kind: Tensor,
             weights: LossWeights | None = None) -> dict:
     """`reference_terms` beside the fast `csglab.losses.loss_terms` on the same inputs: each term's
     two values, and the largest absolute differences of the values and of the total's gradients with
     respect to the flat parameter vector (`Primitives.to_flat`), with the gradient's scale."""
-    out, grads = {}, []
-    for name, fn in (("dense", reference_terms), ("fast", loss_terms)):
-        raw = prims.to_flat().detach().clone().requires_grad_(True)
-        t = fn(Primitives.from_flat(raw, prims.k_total, prims.k_neg, prims.faces, prims.mode), points,
-               labels, kind, weights)
-        t["total"].backward()
-        out[name] = {k: float(v.detach()) for k, v in t.items()}
-        grads.append(raw.grad)
-    return {"terms": {k: (out["dense"][k], out["fast"][k]) for k in out["dense"]},
-            "value_diff": max(abs(out["dense"][k] - out["fast"][k]) for k in out["dense"]),
-            "grad_diff": float((grads[0] - grads[1]).abs().max()), "grad_scale": float(grads[0].abs().max())}
+    dense, g_dense = terms_and_grad(prims, lambda q: reference_terms(q, points, labels, kind, weights))
+    fast, g_fast = terms_and_grad(prims, lambda q: loss_terms(q, points, labels, kind, weights))
+    return {"terms": {k: (dense[k], fast[k]) for k in dense},
+            "value_diff": max(abs(dense[k] - fast[k]) for k in dense),
+            "grad_diff": float((g_dense - g_fast).abs().max()), "grad_scale": float(g_dense.abs().max())}

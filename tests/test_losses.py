@@ -6,7 +6,7 @@ import torch
 from csglab import _cscan
 from csglab.losses import TERMS, LossWeights, loss_terms, loss_terms_sets
 from csglab.primitives import Primitives
-from csglab.scratch import reference_terms
+from csglab.scratch import reference_terms, terms_and_grad
 
 BACKENDS = ["torch"] + (["c"] if _cscan.load() is not None else [])
 
@@ -20,20 +20,13 @@ def _problem(k_total=8, k_neg=3, faces=6, n=2000, seed=1):
     return p, x, y, kind
 
 
-def _grads(p, fn):
-    raw = p.to_flat().requires_grad_(True)
-    t = fn(Primitives.from_flat(raw, p.k_total, p.k_neg, p.faces, p.mode))
-    t["total"].backward()
-    return {k: float(v.detach()) for k, v in t.items()}, raw.grad
-
-
 @pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("shape", [(8, 3, 6), (5, 0, 6), (6, 2, 12)])
 def test_fast_matches_reference_values_and_gradients(backend, shape):
     p, x, y, kind = _problem(*shape)
     w = LossWeights(manhattan=0.5)
-    fast, g_fast = _grads(p, lambda q: loss_terms(q, x, y, kind, w, backend=backend))
-    ref, g_ref = _grads(p, lambda q: reference_terms(q, x, y, kind, w))
+    fast, g_fast = terms_and_grad(p, lambda q: loss_terms(q, x, y, kind, w, backend=backend))
+    ref, g_ref = terms_and_grad(p, lambda q: reference_terms(q, x, y, kind, w))
     for name in (*TERMS, "total"):
         assert fast[name] == pytest.approx(ref[name], rel=1e-4, abs=1e-7), name
     assert torch.allclose(g_fast, g_ref, rtol=1e-3, atol=1e-6)
@@ -57,8 +50,8 @@ def test_readings_for_negatives_match_reference(backend, reading):
     hidden, tau): the fast values and gradients equal the dense formulas."""
     p, x, y, kind = _problem(9, 4, 6, n=3000, seed=3)
     w = READINGS[reading]
-    fast, g_fast = _grads(p, lambda q: loss_terms(q, x, y, kind, w, backend=backend))
-    ref, g_ref = _grads(p, lambda q: reference_terms(q, x, y, kind, w))
+    fast, g_fast = terms_and_grad(p, lambda q: loss_terms(q, x, y, kind, w, backend=backend))
+    ref, g_ref = terms_and_grad(p, lambda q: reference_terms(q, x, y, kind, w))
     for name in (*TERMS, "total"):
         assert fast[name] == pytest.approx(ref[name], rel=1e-4, abs=1e-7), name
     assert torch.allclose(g_fast, g_ref, rtol=1e-3, atol=1e-6)
@@ -98,8 +91,8 @@ def test_far_blocks_skipped_exactly(backend):
     order = spatial_order(x)
     x, y, kind = x[order], y[order], kind[order]
     w = LossWeights()
-    fast, g_fast = _grads(p, lambda q: loss_terms(q, x, y, kind, w, backend=backend))
-    ref, g_ref = _grads(p, lambda q: reference_terms(q, x, y, kind, w))
+    fast, g_fast = terms_and_grad(p, lambda q: loss_terms(q, x, y, kind, w, backend=backend))
+    ref, g_ref = terms_and_grad(p, lambda q: reference_terms(q, x, y, kind, w))
     for name in (*TERMS, "total"):
         assert fast[name] == pytest.approx(ref[name], rel=1e-4, abs=1e-7), name
     assert torch.allclose(g_fast, g_ref, rtol=1e-3, atol=1e-6)
@@ -158,7 +151,7 @@ def test_sets_in_one_scan_equal_each_set_alone():
     joint = loss_terms_sets(decoded, x, y, kind)
     joint["total"].sum().backward()
     for s, (p, raw) in enumerate(zip(sets, raws)):
-        alone, grad = _grads(p, lambda q: loss_terms(q, x, y, kind, backend="c"))
+        alone, grad = terms_and_grad(p, lambda q: loss_terms(q, x, y, kind, backend="c"))
         for name, v in alone.items():
             assert float(joint[name][s].detach()) == pytest.approx(v, rel=1e-6, abs=1e-9), name
         torch.testing.assert_close(raw.grad, grad, rtol=1e-5, atol=1e-7)
