@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import io
 import json
+import numbers
 import os
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -190,7 +191,7 @@ class Camera:
             raise ValueError(f"{what} lacks {', '.join(missing)} (it needs fx, fy, cx, cy in pixels, "
                              "width and height; depth_scale is optional)")
         for k in ("fx", "fy", "cx", "cy", "width", "height", "depth_scale"):
-            if k in d and (isinstance(d[k], bool) or not isinstance(d[k], (int, float))):
+            if k in d and (isinstance(d[k], bool) or not isinstance(d[k], numbers.Real)):
                 raise ValueError(f"{what}'s {k} must be a number, got {d[k]!r}")
         return cls(
             fx=float(d["fx"]),
