@@ -27,8 +27,8 @@ balance, not of total interactions.)
 `csglab.fit.polish` with its default losses, through `csglab.ensemble.ensemble` (R→S polishes every
 model; the same samples, start seed and polish seed for every configuration) — and `face_table` reads
 any `csglab.ensemble.EnsembleResult` into one row per (frame, configuration): the distinct labels in
-the render, the bound, the PP and PN pairs that *actually* interact (`interactions`: the two sharp
-polytopes overlap with positive volume, the linear-programme test of `csglab.metrics.neg_per_pos`),
+the render, the bound, the PP and PN pairs that *actually* interact (`csglab.overlap.interactions`: the two
+sharp polytopes overlap with positive volume, the linear-programme test of `csglab.overlap`),
 the model's counts, AbsRel, normals and SegAcc; `read_log` reads the same table from
 bench/bench_faces.py's JSON-lines log. `summary`, `optimum` (with `optimum_spread`: how often each K− wins
 when the frames are resampled; `paper_optimum`: the paper's), `carving_gain` (K− more primitives as
@@ -49,21 +49,18 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 
 from csglab.csg import max_face_labels
 from csglab.data import RGBDFrame
 from csglab.ensemble import Config, EnsembleResult, check_zoo, ensemble
-from csglab.mesh import polytope_vertices
-from csglab.metrics import _overlap_radius
-from csglab.primitives import Primitives, face_bias
+from csglab.overlap import interactions
 
 if TYPE_CHECKING:
     import pandas as pd
     from matplotlib.figure import Figure
 
 __all__ = ["PAPER_RATIO", "PAPER_EXAMPLES", "PAPER_TABLES", "interaction_model", "balanced_k_neg",
-           "sweep_configs", "overlap_matrix", "interactions", "face_table", "FaceStudy", "sweep", "read_log",
+           "sweep_configs", "face_table", "FaceStudy", "sweep", "read_log",
            "summary", "optimum", "optimum_spread", "paper_optimum", "carving_gain", "compare_faces",
            "model_figure", "model_app", "labels_figure", "interactions_figure", "ratio_figure", "fit_figure",
            "fit_app"]
@@ -106,63 +103,6 @@ def sweep_configs(k_totals: Sequence[int] = (12, 24, 36), faces: int = 6,
     if step < 1:
         raise ValueError(f"step must be ≥ 1, got {step}")
     return check_zoo([Config(k, n, faces) for k in k_totals for n in range(0, k, step)])
-
-
-# ------------------------------------------------------------------------------- interactions
-
-
-def overlap_matrix(prims: Primitives, min_radius: float = 1e-6) -> np.ndarray:
-    """(K, K) symmetric bool: primitives a and b overlap as sharp polytopes — the largest ball inside
-    both, max t s.t. n_i·x + b_i + t ≤ 0 for every face of both, has radius t > ``min_radius`` (the LP of
-    `csglab.metrics.neg_per_pos`); the diagonal is False.
-
-    Exact shortcuts decide most pairs without the LP (about 1.7 ms each): bounding spheres about the
-    centres (radius: the farthest polytope vertex, `csglab.mesh.polytope_vertices`) rule out far pairs;
-    a face of one polytope with every vertex of the other strictly outside it separates them (no
-    overlap); a witness point x — either centre, their midpoint, or the mean of the vertices of each
-    lying inside the other — with min_i −(n_i·x + b_i) > ``min_radius`` over both sets of faces is the
-    centre of a ball of that radius inside both (overlap). The LP decides the rest. An unbounded
-    polytope (no vertex) is tested against every other by the LP."""
-    if not isinstance(prims, Primitives) or prims.batch_shape:
-        raise ValueError("overlap_matrix takes one unbatched Primitives set")
-    p = prims.detach().to("cpu", torch.float64)
-    normals, centre = p.normals.numpy(), p.center.numpy()
-    bias = face_bias(p.normals, p.offsets, p.center).numpy()
-    verts = [polytope_vertices(n, d, c) for n, d, c in zip(normals, p.offsets.numpy(), centre, strict=True)]
-    radii = np.array([np.linalg.norm(v - c, axis=-1).max() if len(v) else np.inf
-                      for v, c in zip(verts, centre, strict=True)])
-    out = np.zeros((p.k_total, p.k_total), dtype=bool)
-    for a in range(p.k_total):
-        for b in range(a + 1, p.k_total):
-            if np.linalg.norm(centre[a] - centre[b]) > radii[a] + radii[b]:
-                continue
-            out[a, b] = out[b, a] = _overlap(a, b, normals, bias, centre, verts, min_radius)
-    return out
-
-
-def _overlap(a: int, b: int, normals: np.ndarray, bias: np.ndarray, centre: np.ndarray,
-             verts: list[np.ndarray], min_radius: float) -> bool:
-    """`overlap_matrix` for one pair: separating face, witness point, else the LP."""
-    n, d = np.concatenate((normals[a], normals[b])), np.concatenate((bias[a], bias[b]))
-    bounded = len(verts[a]) and len(verts[b])
-    if bounded:
-        h_ab, h_ba = verts[b] @ normals[a].T + bias[a], verts[a] @ normals[b].T + bias[b]  # (V, f)
-        if h_ab.min(0).max() > 1e-9 or h_ba.min(0).max() > 1e-9:
-            return False
-    witness = [centre[a], centre[b], (centre[a] + centre[b]) / 2]
-    if bounded:
-        inside = np.concatenate((verts[b][h_ab.max(1) <= 0], verts[a][h_ba.max(1) <= 0]))
-        witness += [inside.mean(0)] if len(inside) else []
-    if (-(np.stack(witness) @ n.T + d)).min(1).max() > min_radius:
-        return True
-    return _overlap_radius(n, d) > min_radius
-
-
-def interactions(prims: Primitives, min_radius: float = 1e-6) -> tuple[int, int]:
-    """Measured (PP, PN): positive–positive pairs and positive–negative pairs whose sharp polytopes
-    overlap (`overlap_matrix`). PN / K+ is `csglab.metrics.neg_per_pos`."""
-    m, kp = overlap_matrix(prims, min_radius), prims.k_pos
-    return int(np.triu(m[:kp, :kp], 1).sum()), int(m[:kp, kp:].sum())
 
 
 # ------------------------------------------------------------------------------- the study

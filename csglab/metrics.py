@@ -27,20 +27,20 @@ scores: relative error |0 − d|/d = 1 and normal angle arccos(0) = 90°.
 * ``neg_per_pos``: the mean over positives of the number of negatives that *touch* it; touching means
   the two (unsmoothed) polytopes overlap with positive volume: the largest ball inside both,
   max t s.t. n_i·x + b_i + t ≤ 0 for every face of both (a linear programme), has radius t > 0. The
-  smoothed primitives lie inside their polytopes, within log(f)/δ of them. 0 without negatives.
+  smoothed primitives lie inside their polytopes, within log(f)/δ of them (`csglab.overlap`). 0 without
+  negatives.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import torch
-from scipy.optimize import linprog
-from scipy.sparse import coo_array
 
 from csglab import _cscan
 from csglab.csg import CSGEvaluator, max_face_labels
 from csglab.data import RGBDFrame
 from csglab.oa import oa_distances
+from csglab.overlap import overlap_radii
 from csglab.primitives import SIGMA, Primitives, concat_sets, face_bias, indicator
 from csglab.render import Rendering, bounding_spheres, check_scorable, render
 from csglab.sampling import Normalisation, Samples, gt_normals
@@ -103,28 +103,6 @@ def _row_codes(rows: np.ndarray) -> np.ndarray:
     return code
 
 
-def _overlap_radii(n: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """For m sets of r halfspaces (unit normals n (m, r, 3), biases b (m, r)): the largest t ≤ 10 such that
-    n_i·x + b_i + t ≤ 0 for every row at some x, floored at 0 (the inscribed ball radius; 0 where the
-    halfspaces share no point). One linear programme, block-diagonal: maximising Σ t maximises each."""
-    m, r = b.shape
-    rows = np.repeat(np.arange(m * r), 4)
-    x_col, t_col = 3 * np.arange(m)[:, None, None] + np.arange(3), 3 * m + np.arange(m)[:, None, None]
-    cols = np.concatenate((x_col, t_col), -1).repeat(r, 1).reshape(-1)  # set p: x at 3p..3p + 2, t at 3m + p
-    data = np.concatenate((n, np.ones((m, r, 1))), -1).reshape(-1)
-    res = linprog(np.concatenate((np.zeros(3 * m), -np.ones(m))), b_ub=-b.reshape(-1), method="highs",
-                  A_ub=coo_array((data, (rows, cols)), shape=(m * r, 4 * m)),
-                  bounds=[(None, None)] * 3 * m + [(None, 10)] * m)
-    if res.status != 0:
-        raise ValueError(f"the overlap linear programme failed: {res.message}")
-    return np.maximum(res.x[3 * m:], 0.0)
-
-
-def _overlap_radius(n: np.ndarray, b: np.ndarray) -> float:
-    """`_overlap_radii` of one set of rows n (r, 3), b (r,)."""
-    return float(_overlap_radii(n[None], b[None])[0])
-
-
 def neg_per_pos(prims: Primitives, min_radius: float = 1e-6) -> float:
     """Mean over positives of the number of negatives whose polytope overlaps theirs (module docstring)."""
     if prims.k_neg == 0:
@@ -140,7 +118,7 @@ def neg_per_pos(prims: Primitives, min_radius: float = 1e-6) -> float:
     j, k = j[close], k[close]
     if not len(j):
         return 0.0
-    radius = _overlap_radii(np.concatenate((normals[j], normals[k]), 1),
+    radius = overlap_radii(np.concatenate((normals[j], normals[k]), 1),
                             np.concatenate((bias[j], bias[k]), 1))
     return int((radius > min_radius).sum()) / p.k_pos
 

@@ -15,7 +15,8 @@ from csglab import faces
 from csglab.csg import max_face_labels
 from csglab.data import load_sample
 from csglab.ensemble import PAPER_ZOO, parse_configs
-from csglab.metrics import _overlap_radius, neg_per_pos
+from csglab.metrics import neg_per_pos
+from csglab.overlap import interactions, overlap_matrix, overlap_radius
 from csglab.primitives import Primitives, face_bias
 
 
@@ -60,7 +61,7 @@ def _cubes(centres, k_neg=0):
 def test_overlap_matrix_overlapping_touching_and_far():
     # 0 and 1 overlap by half a cube; 2 only shares a face with 0 (zero volume); 3 is far away
     p = _cubes([[0, 0, 0], [0.5, 0, 0], [0, 1.0, 0], [5, 5, 5]])
-    m = faces.overlap_matrix(p)
+    m = overlap_matrix(p)
     assert m[0, 1] and m[1, 0]
     assert not m[0, 2] and not m[0, 3] and not m.diagonal().any()
     assert (m == m.T).all()
@@ -69,20 +70,20 @@ def test_overlap_matrix_overlapping_touching_and_far():
 def test_interactions_split_pp_and_pn_and_match_neg_per_pos():
     # positives 0, 1 overlap; negative 2 overlaps both positives; negative 3 overlaps none
     p = _cubes([[0, 0, 0], [0.6, 0, 0], [0.3, 0.4, 0], [0, 4, 0]], k_neg=2)
-    assert faces.interactions(p) == (1, 2)
+    assert interactions(p) == (1, 2)
     r = Primitives.random(12, 4, seed=3, extent=0.2, size=(0.1, 0.25))
-    pp, pn = faces.interactions(r)
+    pp, pn = interactions(r)
     assert pn == pytest.approx(neg_per_pos(r) * r.k_pos)
     assert 0 <= pp <= math.comb(r.k_pos, 2)
 
 
 def _lp_overlaps(prims):
-    """Every pair by the LP alone: the reference for the shortcuts of `faces.overlap_matrix`."""
+    """Every pair by the LP alone: the reference for the shortcuts of `overlap_matrix`."""
     p = prims.detach().to("cpu", torch.float64)
     n, b = p.normals.numpy(), face_bias(p.normals, p.offsets, p.center).numpy()
     m = np.zeros((p.k_total, p.k_total), dtype=bool)
     for i, j in itertools.combinations(range(p.k_total), 2):
-        m[i, j] = m[j, i] = _overlap_radius(np.concatenate((n[i], n[j])), np.concatenate((b[i], b[j]))) > 1e-6
+        m[i, j] = m[j, i] = overlap_radius(np.concatenate((n[i], n[j])), np.concatenate((b[i], b[j]))) > 1e-6
     return m
 
 
@@ -92,7 +93,7 @@ def test_overlap_matrix_shortcuts_agree_with_the_lp(faces_):
     total = 0
     for seed in range(3):
         r = Primitives.random(12, 4, faces=faces_, seed=seed, extent=0.3, size=(0.05, 0.2))
-        m = faces.overlap_matrix(r)
+        m = overlap_matrix(r)
         assert (m == _lp_overlaps(r)).all()
         total += int(m.sum()) // 2
     assert 0 < total < 3 * math.comb(12, 2)
@@ -100,7 +101,7 @@ def test_overlap_matrix_shortcuts_agree_with_the_lp(faces_):
 
 def test_overlap_matrix_rejects_a_batch():
     with pytest.raises(ValueError, match="unbatched"):
-        faces.overlap_matrix(Primitives.random(4, 1, batch=(2,)))
+        overlap_matrix(Primitives.random(4, 1, batch=(2,)))
 
 
 @pytest.fixture(scope="module")
@@ -118,7 +119,7 @@ def test_face_table_rows_and_bound(study):
     assert (t.pn[t.k_neg == 0] == 0).all()
     for r in t.itertuples():
         prims = study.result.primitives[r.row]
-        assert (r.pp, r.pn) == faces.interactions(prims)
+        assert (r.pp, r.pn) == interactions(prims)
         assert (r.pp_model, r.pn_model) == faces.interaction_model(r.k_total, r.k_neg)
         assert r.n_face_labels == len(np.unique(study.result.renderings[r.row].faces[
             study.result.renderings[r.row].mask], axis=0))

@@ -15,8 +15,9 @@ from skimage.measure import marching_cubes
 from csglab import Primitives, _cmetrics
 from csglab.csg import sdf as csg_sdf
 from csglab.data import Camera, RGBDFrame
-from csglab.metrics import KEYS, _overlap_radii, absrel, evaluate, neg_per_pos, seg_acc
+from csglab.metrics import KEYS, absrel, evaluate, neg_per_pos, seg_acc
 from csglab.oa import _closest_on_triangles, oa_distances, point_mesh_distance, surface_mesh
+from csglab.overlap import overlap_radii
 from csglab.render import Rendering, render
 from csglab.sampling import backproject, gt_normals, normalise
 
@@ -227,7 +228,7 @@ def test_overlap_radii_in_one_programme_equal_one_per_set():
                       method="highs")
         one.append(res.x[3] if res.status == 0 else 0.0)
     assert (np.array(one) > 0).any() and (np.array(one) == 0).any()
-    assert _overlap_radii(n, b) == pytest.approx(one, abs=1e-7)
+    assert overlap_radii(n, b) == pytest.approx(one, abs=1e-7)
 
 
 def test_seg_acc_is_zero_when_the_rendering_misses_every_labelled_pixel():
