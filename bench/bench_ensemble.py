@@ -61,10 +61,10 @@ def _study(configs, size: tuple[int, int], steps: int, n_free: int, zoo_dir=None
     from the network starts of ``zoo_dir`` (a `train-zoo` folder) where given, random starts otherwise."""
     from csglab.data import list_samples, load_real_frame
 
-    frames = [load_sample(n).resized(size[1], size[0]) for n in list_samples() if n.startswith("room_")]
+    frames = [load_sample(n).resized(*size) for n in list_samples() if n.startswith("room_")]
     real = load_real_frame()
     if real is not None:
-        frames.append(real.resized(size[1], size[0]))
+        frames.append(real.resized(*size))
     res = ensemble(frames, configs, strategy="both", zoo_dir=zoo_dir, steps=steps, n_free=n_free,
                    keep_renderings=False)
     t, ch = res.table, res.choices

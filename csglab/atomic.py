@@ -1,7 +1,8 @@
 """Atomic file writes: nothing a user already has is left half-written.
 
 Every file csglab writes goes to a temporary file in the same folder first and is renamed onto
-its target only once complete (``os.replace`` is atomic on one file system).
+its target only once complete (``os.replace`` is atomic on one file system). The file gets the mode
+any new file would get (0666 less the umask: 0644 under the usual umask 022), not mkstemp's 0600.
 """
 
 from __future__ import annotations
@@ -13,13 +14,22 @@ from contextlib import contextmanager
 from pathlib import Path
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 @contextmanager
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; when the block succeeds it replaces ``path``, when
     it raises the temporary file is removed and ``path`` is untouched."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
+    try:
+        os.fchmod(fd, 0o666 & ~_umask())
+    finally:
+        os.close(fd)
     try:
         yield Path(tmp)
         os.replace(tmp, path)

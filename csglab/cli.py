@@ -308,9 +308,11 @@ def _add_ensemble_parser(sub: Any) -> None:
                     "primitives.json, mesh.glb and render.png to --out.")
     _add_input_args(p)
     g = p.add_argument_group("zoo")
-    g.add_argument("--zoo", metavar="DIR", type=Path, default=None,
-                   help="folder of network checkpoints, DIR/k{K}_n{N}_f{F}/checkpoint.pt (as train-zoo "
-                        "writes them); configurations without one start at random (default: all random)")
+    g.add_argument("--zoo", metavar="PATH", default=None,
+                   help="the network starts: a shared zoo file (default: the pretrained zoo shipped in "
+                        "csglab/pretrained/zoo.pt) or a folder of checkpoints "
+                        "DIR/k{K}_n{N}_f{F}/checkpoint.pt (as train-zoo writes them); 'none' for random starts. Configurations without a "
+                        "network start at random")
     g.add_argument("--configs", metavar="LIST", type=_configs, default="paper",
                    help="K_total:K− items, comma-separated (K_total:K−:faces for other face counts), or "
                         "'paper' (the paper's 18, default) or 'pos' (12:0,24:0,36:0)")
@@ -324,6 +326,23 @@ def _add_ensemble_parser(sub: Any) -> None:
     p.set_defaults(run=run_ensemble)
 
 
+def _zoo_arg(value: str | None) -> Path | None:
+    """``--zoo``: 'none' → random starts; unset → the shipped pretrained zoo (random where it is missing);
+    a path → itself, checked (one line naming it when missing, corrupt or foreign)."""
+    from csglab.zoonet import load_zoo, pretrained_path
+
+    if value is not None and value.lower() == "none":
+        return None
+    path = pretrained_path() if value is None else Path(value)
+    if value is None and not path.is_file():
+        return None
+    if not path.exists():
+        raise ValueError(f"--zoo {path} does not exist")
+    if path.is_file():
+        load_zoo(path)  # ValueError naming the file when it is not a zoo
+    return path
+
+
 def run_ensemble(args: argparse.Namespace) -> int:
     """``csglab ensemble``: run `csglab.ensemble.ensemble` on one frame and write `ENSEMBLE_FILES`.
     Everything is computed before the first file is written."""
@@ -333,6 +352,7 @@ def run_ensemble(args: argparse.Namespace) -> int:
 
     t_start = time.perf_counter()
     configs = _configs(args.configs) if isinstance(args.configs, str) else args.configs
+    args.zoo = _zoo_arg(args.zoo)
     frame, source = _load_frame(args)
     out = _check_out(args, ENSEMBLE_FILES)
     res = ensemble(frame, configs, args.strategy, args.zoo, args.steps, args.seed, args.n_free,

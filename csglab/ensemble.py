@@ -167,12 +167,15 @@ class Start:
 
 
 def _check_zoo_dir(zoo_dir: str | os.PathLike | None) -> Path | None:
+    """``zoo_dir`` as a Path: a folder of per-configuration checkpoints or a shared zoo file
+    (`csglab.zoonet`, e.g. the shipped ``zoonet.pretrained_path()``); ValueError when it is neither."""
     if zoo_dir is None:
         return None
     p = Path(zoo_dir)
-    if not p.is_dir():
-        raise ValueError(f"zoo directory {p} does not exist (train one with `python -m csglab train-zoo`, "
-                         "or leave it out for random starts)")
+    if not p.exists():
+        raise ValueError(f"zoo {p} does not exist (a folder from `python -m csglab train-zoo` or a shared "
+                         "zoo file such as the shipped csglab/pretrained/zoo.pt; leave it out for random "
+                         "starts)")
     return p
 
 
@@ -189,18 +192,29 @@ def _load_model(path: str, mtime_ns: int, k_total: int, k_neg: int, faces: int) 
 def make_starts(frame: RGBDFrame, samples: Samples, configs: Sequence[Config] = PAPER_ZOO,
                 zoo_dir: str | os.PathLike | None = None, seed: int = 0) -> list[Start]:
     """One `Start` per configuration for ``frame``: the network's prediction
-    (`csglab.net.predict_start`) where ``zoo_dir`` holds its checkpoint, else
+    (`csglab.net.predict_start`) where ``zoo_dir`` holds its checkpoint (a zoo folder) or its head (a
+    shared zoo file, `csglab.zoonet`), else
     `csglab.fit.random_start` on ``samples`` (seeded by ``seed``). A checkpoint for another
     configuration or format, or a frame its encoder cannot take, raises ValueError."""
     from csglab.fit import random_start
 
     zoo = check_zoo(configs)
     root = _check_zoo_dir(zoo_dir)
+    shared = None
+    if root is not None and root.is_file():
+        from csglab.zoonet import load_zoo
+
+        shared = load_zoo(root)
     out = []
     for c in zoo:
         t = time.perf_counter()
-        path = None if root is None else checkpoint_path(root, c)
-        if path is not None and path.is_file():
+        path = None if root is None or shared is not None else checkpoint_path(root, c)
+        if shared is not None and shared.net(c) is not None:
+            from csglab.net import predict_start
+
+            prims = predict_start(shared.net(c), frame, shared.size)
+            out.append(Start(c, prims, "network", str(root), time.perf_counter() - t))
+        elif path is not None and path.is_file():
             from csglab.net import predict_start  # torchvision: only when a network is there
 
             model, cfg = _load_model(str(path), path.stat().st_mtime_ns, c.k_total, c.k_neg, c.faces)

@@ -125,25 +125,32 @@ class PrimitiveNet(nn.Module):
     ``forward(x)`` maps a (B, 4, H, W) batch to the flat parameters (B, K·L) in float32 (the
     decoder always runs in float32, outside any autocast); ``predict(x)`` decodes them to
     Primitives with batch shape (B,). ``seed`` fixes the initial weights and the start spread.
+    ``decoder_sizes``: the decoder's hidden sizes; ``shared``: an (encoder, decoder) pair to use instead of
+    new ones (`csglab.zoonet`: one encoder and trunk for many heads; its last width must match).
     """
 
     def __init__(self, k_total: int, k_neg: int = 0, faces: int = 6, mode: str | None = None,
-                 seed: int = 0, head_gain: float = 0.01) -> None:
+                 seed: int = 0, head_gain: float = 0.01, decoder_sizes: tuple[int, ...] = DECODER_SIZES,
+                 shared: tuple[nn.Module, nn.Module] | None = None) -> None:
         super().__init__()
         mode = default_mode(faces) if mode is None else mode
         start = Primitives.random(k_total=k_total, k_neg=k_neg, faces=faces, seed=seed, mode=mode)
         self.k_total, self.k_neg, self.faces, self.mode = k_total, k_neg, faces, mode
+        self.decoder_sizes = tuple(int(v) for v in decoder_sizes)
         self.out_size = k_total * layout_size(faces, mode)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
-            self.encoder = _rgbd_resnet18()
-            layers: list[nn.Module] = []
-            width = 512
-            for size in DECODER_SIZES:
-                layers += [nn.Linear(width, size), nn.LeakyReLU(0.01)]
-                width = size
-            self.decoder = nn.Sequential(*layers)
-            self.head = nn.Linear(width, self.out_size)
+            if shared is None:
+                self.encoder = _rgbd_resnet18()
+                layers: list[nn.Module] = []
+                width = 512
+                for size in self.decoder_sizes:
+                    layers += [nn.Linear(width, size), nn.LeakyReLU(0.01)]
+                    width = size
+                self.decoder = nn.Sequential(*layers)
+            else:
+                self.encoder, self.decoder = shared
+            self.head = nn.Linear(self.decoder_sizes[-1], self.out_size)
         # channels-last lets oneDNN use its fast (AMX / AVX-512) bf16 convolutions: ~10x on CPU.
         self.encoder.to(memory_format=torch.channels_last)
         with torch.no_grad():
@@ -187,7 +194,10 @@ class PrimitiveNet(nn.Module):
 
     def config(self) -> dict[str, Any]:
         """The constructor arguments that define this model (stored in checkpoints)."""
-        return {"k_total": self.k_total, "k_neg": self.k_neg, "faces": self.faces, "mode": self.mode}
+        out = {"k_total": self.k_total, "k_neg": self.k_neg, "faces": self.faces, "mode": self.mode}
+        if self.decoder_sizes != DECODER_SIZES:
+            out["decoder_sizes"] = list(self.decoder_sizes)
+        return out
 
 
 # ---------------------------------------------------------------------------------- checkpoints
@@ -246,6 +256,7 @@ def load_checkpoint(path: str | os.PathLike, k_total: int | None = None, k_neg: 
     try:
         got = (int(cfg["k_total"]), int(cfg["k_neg"]), int(cfg["faces"]))
         mode = str(cfg["mode"])
+        sizes = tuple(int(v) for v in cfg.get("decoder_sizes", DECODER_SIZES))
     except (KeyError, TypeError, ValueError):
         raise ValueError(f"checkpoint {path} has a malformed model config: {cfg!r}") from None
     for name, want, have in zip(("k_total", "k_neg", "faces"), (k_total, k_neg, faces), got, strict=True):
@@ -253,7 +264,7 @@ def load_checkpoint(path: str | os.PathLike, k_total: int | None = None, k_neg: 
             raise ValueError(
                 f"checkpoint {path} is a model for (k_total, k_neg, faces) = {got}, not {name}={want}; "
                 "one network is trained per (K_total, K−, faces)")
-    model = PrimitiveNet(*got, mode=mode)
+    model = PrimitiveNet(*got, mode=mode, decoder_sizes=sizes)
     try:
         model.load_state_dict(ckpt["state_dict"])
     except (KeyError, RuntimeError) as e:

@@ -196,11 +196,26 @@ class TrainResult:
     images_per_second: float
 
 
+@functools.lru_cache(maxsize=1)
+def cpu_has_bf16() -> bool:
+    """Whether this CPU computes bf16 natively (AVX512-BF16 or AMX). Without it oneDNN emulates bf16 and a
+    training step is slower than in float32 (measured on this project's AVX-512 Xeon: the encoder's forward
+    and backward 2.4x slower), so ``amp`` then runs in float32."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+    return "avx512_bf16" in flags or "amx_bf16" in flags
+
+
 def _autocast(device: torch.device, enabled: bool) -> tuple[Any, bool]:
-    """Mixed precision: bf16 autocast on CPU and on CUDA with bf16, fp16 (+ grad scaling) otherwise.
-    Returns (context, uses_fp16)."""
+    """Mixed precision: bf16 autocast on CUDA with bf16 and on CPUs that compute bf16 natively
+    (`cpu_has_bf16`), fp16 (+ grad scaling) on other GPUs, float32 on other CPUs. Returns (context,
+    uses_fp16)."""
     if device.type == "cuda" and not torch.cuda.is_bf16_supported():
         return torch.autocast("cuda", dtype=torch.float16, enabled=enabled), enabled
+    if device.type == "cpu" and not cpu_has_bf16():
+        enabled = False
     return torch.autocast(device.type, dtype=torch.bfloat16, enabled=enabled), False
 
 

@@ -76,3 +76,36 @@ def test_view3d_images_are_height_by_width() -> None:
 
     pts = np.zeros((4, 3))
     assert view3d.points_image([(pts, np.zeros((4, 3), np.uint8))], size=(30, 50)).shape == (30, 50, 3)
+
+
+def _resized_calls():
+    """Every ``.resized(...)`` call in the notebooks and bench scripts, as (file, argument text)."""
+    import json
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    files = [*root.glob("notebooks/*.ipynb"), *root.glob("bench/*.py"), *root.glob("csglab/*.py")]
+    for path in sorted(files):
+        text = path.read_text()
+        if path.suffix == ".ipynb":
+            cells = json.loads(text)["cells"]
+            text = "\n".join("".join(c["source"]) for c in cells if c["cell_type"] == "code")
+        for m in re.finditer(r"\.resized\(([^()]*)\)", text):
+            yield path.name, m.group(1)
+
+
+def test_every_resize_in_notebooks_and_benches_is_height_first():
+    """Notebook 06 and bench_ensemble once called ``.resized(SIZE[1], SIZE[0])`` on a height-first SIZE,
+    turning every 120x160 frame into a 160x120 portrait: a call spells the size as ``*SIZE``-style
+    unpacking, ``height=…, width=…``, two names (h, w) or a landscape literal (height < width)."""
+    import re
+
+    calls = list(_resized_calls())
+    assert len(calls) > 10
+    for name, args in calls:
+        args = args.strip()
+        if args.startswith("*") or "height=" in args or re.fullmatch(r"[a-z_]*h\w*, [a-z_]*w\w*", args):
+            continue
+        literal = re.fullmatch(r"(\d+), (\d+)", args)
+        assert literal and int(literal.group(1)) < int(literal.group(2)), f"{name}: .resized({args})"

@@ -1,0 +1,123 @@
+"""Tests for csglab.zoonet: the shared zoo's network, its one-file format, training and resume, and its
+use as an ensemble's network starts (the shipped pretrained zoo where it is present)."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+import torch
+
+from csglab import data
+from csglab.ensemble import Config, make_starts, parse_configs
+from csglab.net import predict_start
+from csglab.sampling import make_samples
+from csglab.train import TrainConfig
+from csglab.zoonet import SharedZooNet, load_zoo, pretrained_path, save_zoo, train_shared
+
+H, W = 48, 64
+CONFIGS = parse_configs("4:0,4:1")
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    path = tmp_path_factory.mktemp("cache")
+    old = os.environ.get("CSGLAB_CACHE")
+    os.environ["CSGLAB_CACHE"] = str(path)
+    yield path
+    if old is None:
+        del os.environ["CSGLAB_CACHE"]
+    else:
+        os.environ["CSGLAB_CACHE"] = old
+
+
+def _base(**kw) -> TrainConfig:
+    d = dict(scenes=4, size=(H, W), batch=2, n_surface=64, n_free=128, pool_surface=256, pool_free=512,
+             val_scenes=0, checkpoint_every=2, template_steps=5)
+    d.update(kw)
+    return TrainConfig(**d)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory, cache):
+    out = tmp_path_factory.mktemp("zoo") / "run"
+    return out, train_shared(out, CONFIGS, _base(), "split", steps=3, snapshots=[1, 3], progress=False)
+
+
+def test_heads_share_encoder_and_trunk_and_predict_their_counts():
+    m = SharedZooNet(CONFIGS)
+    a, b = (m.nets[c] for c in CONFIGS)
+    assert a.encoder is b.encoder and a.decoder is b.decoder and a.head is not b.head
+    x = torch.randn(2, 4, H, W)
+    flats = m(x)
+    for c in CONFIGS:
+        assert torch.allclose(flats[c], m.nets[c](x), atol=1e-5)
+        p = m.nets[c].predict(x)
+        assert (p.k_total, p.k_neg) == (c.k_total, c.k_neg) and p.batch_shape == (2,)
+
+
+def test_train_snapshots_provenance_and_exact_resume(run, cache):
+    out, res = run
+    assert res.steps_done == 3
+    assert sorted(p.name for p in out.glob("zoo_step*.pt")) == ["zoo_step000001.pt", "zoo_step000003.pt"]
+    z = load_zoo(out / "zoo.pt")
+    assert z.provenance["steps"] == 3 and z.provenance["images_seen"] == 6
+    assert z.provenance["reading"] == "split" and z.size == (H, W) and z.configs == CONFIGS
+    # a run stopped after 1 step and resumed ends with the same weights as one that did not stop
+    other = out.parent / "resumed"
+    train_shared(other, CONFIGS, _base(checkpoint_every=1), "split", steps=1, progress=False)
+    again = train_shared(other, CONFIGS, _base(checkpoint_every=1), "split", steps=3, progress=False)
+    for k, v in res.model.state_dict().items():
+        assert torch.equal(v, again.model.state_dict()[k]), k
+    with pytest.raises(ValueError, match="cannot resume"):
+        train_shared(other, CONFIGS, _base(checkpoint_every=1), "joint", steps=4, progress=False)
+
+
+def test_save_load_roundtrip_is_float16_close(tmp_path):
+    m = SharedZooNet(CONFIGS).eval()
+    path = save_zoo(tmp_path / "z.pt", m, {"steps": 0, "size": [H, W]})
+    z = load_zoo(path)
+    x = torch.randn(1, 4, H, W)
+    with torch.no_grad():
+        for c in CONFIGS:
+            assert torch.allclose(z.net(c)(x), m.nets[c](x), atol=5e-2)
+    assert z.net(Config(12, 4)) is None
+    assert z.provenance["versions"]["torch"] == torch.__version__
+
+
+@pytest.mark.parametrize("content, message", [
+    (None, "does not exist"),
+    (b"not a zoo at all", "corrupt or truncated"),
+    ("foreign", "is not a csglab shared zoo"),
+])
+def test_bad_zoo_files_give_one_line_naming_the_file(tmp_path, content, message):
+    path = tmp_path / "zoo.pt"
+    if isinstance(content, bytes):
+        path.write_bytes(content)
+    elif content == "foreign":
+        torch.save({"hello": 1}, path)
+    with pytest.raises(ValueError, match=message) as e:
+        load_zoo(path)
+    assert str(path.name) in str(e.value) and "\n" not in str(e.value)
+
+
+def test_ensemble_starts_from_a_shared_zoo_file(run):
+    out, _ = run
+    frame = data.load_sample("room_000").resized(H, W)
+    samples = make_samples(frame, n_free=2000)
+    starts = make_starts(frame, samples, [*CONFIGS, Config(12, 4)], out / "zoo.pt")
+    assert [s.source for s in starts] == ["network", "network", "random"]
+    z = load_zoo(out / "zoo.pt")
+    want = predict_start(z.net(CONFIGS[1]), frame, (H, W))
+    assert torch.allclose(starts[1].primitives.center, want.center)
+
+
+@pytest.mark.skipif(not pretrained_path().is_file(), reason="no pretrained zoo in this checkout")
+def test_pretrained_zoo_holds_the_papers_18_with_provenance():
+    from csglab.ensemble import PAPER_ZOO
+
+    z = load_zoo()
+    assert set(PAPER_ZOO) <= set(z.configs)
+    for key in ("reading", "steps", "images_seen", "train_seconds", "commit", "size"):
+        assert key in z.provenance
+    assert pretrained_path().stat().st_size < 60e6
