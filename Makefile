@@ -63,17 +63,14 @@ bench: $(STAMP)
 		out=$$(OMP_WAIT_POLICY=PASSIVE $(BIN)/python bench/bench_$$b.py) || exit 1; \
 		echo "$$out" | tail -n 1 | tee -a bench/results/speed.jsonl; done
 
-# The zoo of network starts for notebook 06 / `ensemble --zoo`: the paper's 18 configurations, ZOO_MINUTES each.
-# ZOO_MINUTES is a wall-time budget per model (its template fit, steps and validation inside it), so the zoo takes
-# 18 x (ZOO_MINUTES + ~2 s) on any CPU, plus ~1 min to render the 272 training / validation rooms on a first run
-# (measured on this 2-core machine: 36.7 min at 2 min per model, 22-128 steps each with 1 thread at load 3.5-4.6).
-ZOO_MINUTES ?= 2
+# The pretrained zoo shipped in csglab/pretrained/zoo.pt, reproduced from scratch (csglab.zoonet: one shared
+# encoder with a head for each of the paper's 18 configurations, the shipped zoo's settings and steps unless
+# ZOO_STEPS is given). It prints beforehand how long that takes at the shipped zoo's measured pace; interrupt and
+# rerun to resume. The per-configuration networks of the paper's protocol: `python -m csglab train-zoo`.
+ZOO_STEPS ?=
 zoo: $(STAMP)
-	@echo "training 18 networks x $(ZOO_MINUTES) min: about $$(awk 'BEGIN { printf "%.0f", 18 * ($(ZOO_MINUTES) + 0.04) }')" \
-		"min (+1 min on a first run, to render the training rooms) into $${CSGLAB_CACHE:-$$HOME/.cache/csglab}/zoo;" \
-		"interrupt and rerun to resume"
-	OMP_WAIT_POLICY=$${OMP_WAIT_POLICY:-PASSIVE} $(BIN)/python -m csglab train-zoo \
-		--out "$${CSGLAB_CACHE:-$$HOME/.cache/csglab}/zoo" --minutes-per-model $(ZOO_MINUTES)
+	OMP_WAIT_POLICY=$${OMP_WAIT_POLICY:-PASSIVE} $(BIN)/python -m csglab.zoonet \
+		--out "$${CSGLAB_CACHE:-$$HOME/.cache/csglab}/zoo_shared" $(if $(ZOO_STEPS),--steps $(ZOO_STEPS),)
 
 clean:
 	rm -rf $(VENV) .pytest_cache

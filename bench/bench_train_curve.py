@@ -26,10 +26,7 @@ import argparse
 import json
 import sys
 import tempfile
-import time
 from pathlib import Path
-
-import numpy as np
 
 from csglab.atomic import write_bytes
 from csglab.data import list_samples, load_frame_dir, load_sample, real_rgbd_dir
@@ -40,10 +37,10 @@ from csglab.negatives import measure
 from csglab.net import predict_start
 from csglab.render import render
 from csglab.sampling import make_samples
+from csglab.study import PAPER_IMAGES, summarise_curve, training_curve_figure
 from csglab.train import TrainConfig
 from csglab.zoonet import load_zoo, train_shared
 
-PAPER_IMAGES = 20000 * 96
 NET_STEPS = (50, 100, 200)
 RANDOM_STEPS = (200, 1000)
 
@@ -63,29 +60,33 @@ def _absrel(p, frame, samples) -> float:
     return absrel(frame, render(p, frame.camera, frame.height, frame.width, samples.normalisation))
 
 
-def score_frame(frame, seed: int, starts: dict[str, object], random_configs: list[Config]) -> list[dict]:
-    """Rows for one frame and seed: each network start (key → Primitives) raw and polished, and random
-    starts of ``random_configs``."""
+def score_frame(frame, seed: int, starts: dict[str, dict], random_configs: list[Config],
+                net_steps: tuple[int, ...] = NET_STEPS,
+                random_steps: tuple[int, ...] = RANDOM_STEPS) -> list[dict]:
+    """Rows for one frame and seed: each network start (key → {"prims", **meta}) raw and after complete
+    ``net_steps`` schedules, and random starts of ``random_configs`` after ``random_steps``."""
     from csglab.metrics import evaluate
 
     samples = make_samples(frame, n_free=100_000, seed=seed)
     rows = []
     keys = list(starts)
     for key in keys:
-        p = starts[key]
+        p, meta = starts[key]["prims"], {k: v for k, v in starts[key].items() if k != "prims"}
         m = measure(p, frame, samples)
         rd = render(p, frame.camera, frame.height, frame.width, samples.normalisation)
-        rows.append({"key": key, "start": "network", "steps": 0, "absrel": m["absrel"],
+        rows.append({"key": key, **meta, "start": "network", "steps": 0, "absrel": m["absrel"],
                      "delta_remove": m["delta_remove"], "neg_per_pos": m["neg_per_pos"],
                      "n_face_labels": evaluate(frame, rd)["n_face_labels"]})
-    for steps in NET_STEPS:
-        fits = polish_sets([starts[k] for k in keys], samples, steps=steps, seed=seed, progress=False)
-        rows += [{"key": k, "start": "network", "steps": steps,
-                  "absrel": _absrel(f.primitives, frame, samples)} for k, f in zip(keys, fits, strict=True)]
+    for steps in net_steps if keys else ():
+        prims = [starts[k]["prims"] for k in keys]
+        fits = polish_sets(prims, samples, steps=steps, seed=seed, progress=False)
+        rows += [{"key": k, **{q: v for q, v in starts[k].items() if q != "prims"}, "start": "network",
+                  "steps": steps, "absrel": _absrel(f.primitives, frame, samples)}
+                 for k, f in zip(keys, fits, strict=True)]
     rnd = [random_start(c.k_total, c.k_neg, c.faces, seed=seed, samples=samples) for c in random_configs]
-    for steps in RANDOM_STEPS:
+    for steps in random_steps if rnd else ():
         fits = polish_sets(rnd, samples, steps=steps, seed=seed, progress=False)
-        rows += [{"key": f"random/{c.name}", "start": "random", "steps": steps,
+        rows += [{"key": f"random/{c.name}", "config": c.name, "start": "random", "steps": steps,
                   "absrel": _absrel(f.primitives, frame, samples)}
                  for c, f in zip(random_configs, fits, strict=True)]
     for r in rows:
@@ -93,129 +94,65 @@ def score_frame(frame, seed: int, starts: dict[str, object], random_configs: lis
     return rows
 
 
-def _snapshots(run_dir: Path) -> list[Path]:
-    return sorted(run_dir.glob("zoo_step*.pt"))
+def snapshots(run_dir: Path) -> dict[int, Path]:
+    """A run's float16 snapshots by training step."""
+    return {int(p.stem.removeprefix("zoo_step")): p for p in sorted(Path(run_dir).glob("zoo_step*.pt"))}
 
 
-def score(runs: dict[str, Path], configs: list[Config], final_configs: list[Config], seeds: list[int],
-          rooms: int, real: bool = True, progress: bool = True) -> dict:
+def _read_rows(path: Path | None) -> list[dict]:
+    if path is None or not path.is_file():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def score(runs: dict[str, Path], steps_wanted: list[str], configs: list[Config], random_configs: list[Config],
+          seeds: list[int], rooms: int, real: bool = True, rows_path: Path | None = None,
+          net_steps: tuple[int, ...] = NET_STEPS, random_steps: tuple[int, ...] = RANDOM_STEPS,
+          progress: bool = True) -> list[dict]:
+    """Score the snapshots of ``runs`` at ``steps_wanted`` (training steps, or "last") for ``configs``, and
+    random starts of ``random_configs``, on every frame and seed. Each frame's rows are appended to
+    ``rows_path`` (JSON lines) as soon as they are done, and (frame, seed, key) already there are skipped,
+    so an interrupted or partial study resumes and several calls add to one file."""
     from tqdm.auto import tqdm
 
-    zoos = {(name, p): load_zoo(p) for name, d in runs.items() for p in _snapshots(d)}
-    if not zoos:
-        raise SystemExit("no snapshots (zoo_step*.pt) in " + ", ".join(map(str, runs.values())))
-    size = next(iter(zoos.values())).size
+    done = {(r["frame"], r["seed"], r["key"]) for r in _read_rows(rows_path)}
+    chosen = {}
+    for name, d in runs.items():
+        snaps = snapshots(d)
+        for w in steps_wanted:
+            step = max(snaps) if w == "last" else int(w)
+            if step not in snaps:
+                raise SystemExit(f"run {name} has no snapshot at step {step} (has {sorted(snaps)})")
+            chosen[(name, step)] = load_zoo(snaps[step])
+    size = next(iter(chosen.values())).size if chosen else (120, 160)
     frames = frames_to_score(rooms, size, real)
-    last = {name: _snapshots(d)[-1] for name, d in runs.items()}
-    meta = {f"{name}@{z.provenance['steps']}/{c.name}": {"run": name, "steps": z.provenance["steps"],
-                                                          "images_seen": z.provenance["images_seen"],
-                                                          "config": c.name}
-            for (name, p), z in zoos.items() for c in (final_configs if p == last[name] else configs)}
-    rows = []
-    t0 = time.perf_counter()
+    out = []
     todo = [(f, s) for s in seeds for f in frames]
     for frame, seed in tqdm(todo, desc="frames x seeds", disable=not progress):
         starts = {}
-        for (name, p), z in zoos.items():
-            cs = final_configs if p == last[name] else configs
-            if seed != seeds[0] and p != last[name]:
-                continue
-            for c in cs:
-                starts[f"{name}@{z.provenance['steps']}/{c.name}"] = predict_start(z.net(c), frame, size)
-        rnd = sorted({c for c in final_configs + configs})
-        rows += score_frame(frame, seed, starts, rnd)
-    return {"bench": "train_curve", "size": list(size), "frames": [f.name for f in frames], "seeds": seeds,
-            "paper_images": PAPER_IMAGES, "runs": {k: str(v) for k, v in runs.items()},
-            "provenance": {name: zoos[(name, last[name])].provenance for name in runs},
-            "starts": meta, "rows": rows, "seconds": round(time.perf_counter() - t0, 1),
-            "summary": summarise(rows, meta)}
-
-
-def summarise(rows: list[dict], meta: dict) -> dict:
-    """Means per start key and step count, paired comparisons against random + 1000, and the trend."""
-    import pandas as pd
-
-    df = pd.DataFrame(rows)
-    out: dict = {"network": {}, "random": {}}
-    rnd = df[df.start == "random"]
-    for (key, steps), g in rnd.groupby(["key", "steps"]):
-        out["random"].setdefault(key.split("/", 1)[1], {})[str(steps)] = float(g.absrel.mean())
-    net = df[df.start == "network"]
-    for key, g in net.groupby("key"):
-        m = meta[key]
-        ref = rnd[(rnd.key == f"random/{m['config']}") & (rnd.steps == 1000)]
-        ref = ref.set_index(["frame", "seed"]).absrel
-        row = {**m, "n": int(len(g[g.steps == 0]))}
-        for steps, h in g.groupby("steps"):
-            row[f"absrel_{steps}"] = float(h.absrel.mean())
-        raw = g[g.steps == 0]
-        if raw.delta_remove.notna().any():
-            row.update(delta_remove_mean=float(raw.delta_remove.mean()),
-                       delta_remove_positive=float((raw.delta_remove > 0).mean()),
-                       neg_per_pos_mean=float(raw.neg_per_pos.mean()))
-        row["n_face_labels_mean"] = float(raw.n_face_labels.mean())
-        h100 = g[g.steps == 100].set_index(["frame", "seed"]).absrel
-        d = (h100 - ref.reindex(h100.index)).dropna()
-        row.update(d100_vs_random1000=float(d.mean()), wins100_vs_random1000=int((d < 0).sum()),
-                   of=int(len(d)))
-        out["network"][key] = row
-    out["trend"] = trend(out["network"], out["random"])
+        for (name, step), z in chosen.items():
+            for c in configs:
+                key = f"{name}@{step}/{c.name}"
+                if (frame.name, seed, key) not in done:
+                    starts[key] = {"prims": predict_start(z.net(c), frame, size), "run": name,
+                                   "snapshot": step, "images_seen": z.provenance["images_seen"],
+                                   "config": c.name}
+        rnd = [c for c in random_configs if (frame.name, seed, f"random/{c.name}") not in done]
+        rows = score_frame(frame, seed, starts, rnd, net_steps, random_steps)
+        if rows_path is not None and rows:
+            with open(rows_path, "a") as f:  # one whole frame's lines at a time
+                f.write("".join(json.dumps(r) + "\n" for r in rows))
+        out += rows
     return out
 
 
-def trend(network: dict, random: dict) -> dict:
-    """Per run and configuration: least squares AbsRel(net + 100) = a + b·log10(images seen) over the
-    snapshots, and the images where it would reach random + 1000 (None when it does not fall)."""
-    out = {}
-    groups: dict = {}
-    for r in network.values():
-        groups.setdefault((r["run"], r["config"]), []).append(r)
-    for (run, config), rs in groups.items():
-        rs = sorted(rs, key=lambda r: r["images_seen"])
-        if len(rs) < 3:
-            continue
-        x = np.log10([r["images_seen"] for r in rs])
-        fit = {}
-        for s in NET_STEPS[:2] + (0,):
-            y = np.array([r[f"absrel_{s}"] for r in rs])
-            b, a = np.polyfit(x, y, 1)
-            target = random.get(config, {}).get("1000")
-            cross = None if b >= 0 or target is None else float(10 ** ((target - a) / b))
-            fit[f"net+{s}"] = {"intercept": float(a), "slope_per_decade": float(b),
-                               "images_to_random1000": cross}
-        out[f"{run}/{config}"] = fit
-    return out
-
-
-def figure(result: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    s = result["summary"]
-    configs = sorted({r["config"] for r in s["network"].values()
-                      if sum(q["config"] == r["config"] for q in s["network"].values()) > 2})
-    fig, axes = plt.subplots(1, len(configs), figsize=(5.5 * len(configs), 4.2), squeeze=False)
-    for ax, config in zip(axes[0], configs):
-        for run, style in zip(sorted(result["runs"]), ("-", "--")):
-            rs = sorted((r for r in s["network"].values() if r["run"] == run and r["config"] == config),
-                        key=lambda r: r["images_seen"])
-            x = [r["images_seen"] for r in rs]
-            for steps, color in zip((0, 100, 200), ("tab:gray", "tab:blue", "tab:green")):
-                ax.plot(x, [r[f"absrel_{steps}"] for r in rs], style, marker="o", color=color,
-                        label=f"{run}: net + {steps}")
-        for steps, color in (("200", "tab:orange"), ("1000", "tab:red")):
-            v = s["random"].get(config, {}).get(steps)
-            if v is not None:
-                ax.axhline(v, color=color, lw=1, ls=":", label=f"random + {steps}")
-        ax.axvline(PAPER_IMAGES, color="k", lw=1)
-        ax.text(PAPER_IMAGES, ax.get_ylim()[1], " paper: 1.92 M", va="top", fontsize=8)
-        ax.set(xscale="log", xlabel="training images seen", ylabel="mean depth AbsRel",
-               title=f"({config.replace(':', ', ')})")
-        ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+def report(rows: list[dict], runs: dict[str, Path]) -> dict:
+    """The study's JSON: every row, each run's provenance (its last snapshot) and the summary."""
+    prov = {name: load_zoo(snapshots(d)[max(snapshots(d))]).provenance for name, d in runs.items()}
+    return {"bench": "train_curve", "paper_images": PAPER_IMAGES,
+            "runs": {k: str(v) for k, v in runs.items()},
+            "frames": sorted({r["frame"] for r in rows}), "seeds": sorted({r["seed"] for r in rows}),
+            "provenance": prov, "rows": rows, "summary": summarise_curve(rows, max(RANDOM_STEPS))}
 
 
 def _parse_runs(text: str) -> dict[str, Path]:
@@ -240,15 +177,21 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--batch", type=int, default=16)
     t.add_argument("--minutes", type=float, default=None)
     t.add_argument("--threads", type=int, default=None)
-    s = sub.add_parser("score")
-    s.add_argument("--runs", required=True)
+    s = sub.add_parser("score", help="score snapshots and random starts, appending rows to --rows")
+    s.add_argument("--runs", default="", help="name=DIR pairs, comma-separated")
+    s.add_argument("--snapshots", default="last", help="training steps of the snapshots to score, or 'last'")
     s.add_argument("--configs", default="24:8,24:0")
-    s.add_argument("--final-configs", default="12:4,12:0,24:8,24:0,36:12,36:0")
-    s.add_argument("--seeds", default="0,1")
+    s.add_argument("--random-configs", default="", help="configurations whose random starts to score")
+    s.add_argument("--net-steps", default=",".join(map(str, NET_STEPS)))
+    s.add_argument("--seeds", default="0")
     s.add_argument("--rooms", type=int, default=24)
     s.add_argument("--no-real", action="store_true")
-    s.add_argument("--out", type=Path, default=None)
-    s.add_argument("--figure", type=Path, default=None)
+    s.add_argument("--rows", type=Path, required=True, help="JSON-lines file the rows are appended to")
+    r = sub.add_parser("report", help="summarise --rows into the study's JSON and figure")
+    r.add_argument("--runs", required=True)
+    r.add_argument("--rows", type=Path, required=True)
+    r.add_argument("--out", type=Path, required=True)
+    r.add_argument("--figure", type=Path, default=None)
     sub.add_parser("small", help="the whole study at a small budget into a temporary folder")
     a = ap.parse_args(argv)
     if a.stage == "train":
@@ -262,23 +205,26 @@ def main(argv: list[str] | None = None) -> int:
     if a.stage == "small":
         with tempfile.TemporaryDirectory(prefix="csglab-curve-") as tmp:
             runs = {}
+            pair = list(parse_configs("24:8,24:0"))
             for reading in ("split", "joint"):
                 runs[reading] = Path(tmp) / reading
-                train_shared(runs[reading], configs=parse_configs("24:8,24:0"),
-                             base=TrainConfig(scenes=64, batch=8, val_scenes=0), reading=reading, steps=16,
-                             snapshots=[2, 4, 8, 16], progress=False)
-            pair = list(parse_configs("24:8,24:0"))
-            res = score(runs, pair, pair, [0], rooms=4, real=False)
-        print(json.dumps(res["summary"]))
+                train_shared(runs[reading], configs=pair, base=TrainConfig(scenes=64, batch=8, val_scenes=0),
+                             reading=reading, steps=16, snapshots=[2, 4, 8, 16], progress=False)
+            rows = score(runs, ["2", "4", "8", "16"], pair, pair, [0], rooms=4, real=False)
+            print(json.dumps(report(rows, runs)["summary"]))
         return 0
-    res = score(_parse_runs(a.runs), list(parse_configs(a.configs)), list(parse_configs(a.final_configs)),
-                [int(v) for v in a.seeds.split(",")], a.rooms, real=not a.no_real)
-    text = json.dumps(res["summary"])
-    print(text)
-    if a.out:
+    runs = _parse_runs(a.runs) if a.runs else {}
+    if a.stage == "report":
+        res = report(_read_rows(a.rows), runs)
+        print(json.dumps(res["summary"]))
         write_bytes(a.out, (json.dumps(res, indent=1) + "\n").encode())
-    if a.figure:
-        figure(res, a.figure)
+        if a.figure:
+            training_curve_figure(res).savefig(a.figure, dpi=110)
+        return 0
+    rnd = list(parse_configs(a.random_configs)) if a.random_configs else []
+    score(runs, a.snapshots.split(",") if runs else [], list(parse_configs(a.configs)), rnd,
+          [int(v) for v in a.seeds.split(",")], a.rooms, real=not a.no_real, rows_path=a.rows,
+          net_steps=tuple(int(v) for v in a.net_steps.split(",")))
     return 0
 
 

@@ -311,7 +311,8 @@ def _add_ensemble_parser(sub: Any) -> None:
     g.add_argument("--zoo", metavar="PATH", default=None,
                    help="the network starts: a shared zoo file (default: the pretrained zoo shipped in "
                         "csglab/pretrained/zoo.pt) or a folder of checkpoints "
-                        "DIR/k{K}_n{N}_f{F}/checkpoint.pt (as train-zoo writes them); 'none' for random starts. Configurations without a "
+                        "DIR/k{K}_n{N}_f{F}/checkpoint.pt (as train-zoo writes them); 'none' for random "
+                        "starts. Configurations without a "
                         "network start at random")
     g.add_argument("--configs", metavar="LIST", type=_configs, default="paper",
                    help="K_total:K− items, comma-separated (K_total:K−:faces for other face counts), or "

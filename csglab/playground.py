@@ -13,8 +13,9 @@ Three layers, each usable alone:
 
 Fits follow paper supp. "Primitives by Descent Alone": a random start (`csglab.fit.random_start`)
 polished by `csglab.fit.polish` with its default losses and schedule, rendered by sphere tracing
-(`csglab.render.render`) and scored by `csglab.metrics.evaluate`. The network start needs a trained
-zoo: `Playground(zoo_dir=…)` (`csglab.ensemble` layout); without one only the random start is offered.
+(`csglab.render.render`) and scored by `csglab.metrics.evaluate`. The network start comes from a trained
+zoo: by default the pretrained one shipped with the kit (`default_zoo`), or `Playground(zoo_dir=…)` (a
+shared zoo file or a `csglab.ensemble` folder); with ``zoo_dir=None`` only the random start is offered.
 Frames are fitted at 120 × 160 (H × W) by default, with the paper's 1M free-space samples at
 240 × 320 scaled to the pixel count (250k).
 """
@@ -79,16 +80,31 @@ PENDING_KEYS = ("auc_10", "auc_5", "oa_mean", "neg_per_pos", "seconds_metrics")
 
 
 def starts(zoo_dir: str | Path | None = None) -> tuple[str, ...]:
-    """The start choices on offer: random always; network where `csglab.ensemble` exists and a zoo
-    folder (``ZOO_DIR/k{K}_n{N}_f{F}/checkpoint.pt``, `csglab.ensemble.checkpoint_path`) is given."""
+    """The start choices on offer: random always; network where `csglab.ensemble` exists and a zoo is
+    given: a shared zoo file (`csglab.zoonet`, e.g. the shipped pretrained one) or a zoo folder
+    (``ZOO_DIR/k{K}_n{N}_f{F}/checkpoint.pt``, `csglab.ensemble.checkpoint_path`)."""
     have_zoo = zoo_dir is not None and importlib.util.find_spec("csglab.ensemble") is not None
     return (START_RANDOM, START_NETWORK) if have_zoo else (START_RANDOM,)
 
 
-def _checkpoint(zoo_dir: str | Path, s: Setting) -> Path:
+def default_zoo() -> Path | None:
+    """The zoo a playground offers by default: the pretrained one shipped with the kit, where present."""
+    from csglab.zoonet import pretrained_path
+
+    return pretrained_path() if pretrained_path().is_file() else None
+
+
+def _network_source(zoo_dir: str | Path, s: Setting) -> tuple[bool, Path]:
+    """(whether ``zoo_dir`` has a network for ``s``'s configuration, the file it would come from)."""
     from csglab.ensemble import Config, checkpoint_path
 
-    return checkpoint_path(zoo_dir, Config(s.k_total, s.k_neg, s.faces))
+    c = Config(s.k_total, s.k_neg, s.faces)
+    if Path(zoo_dir).is_file():
+        from csglab.zoonet import load_zoo
+
+        return load_zoo(zoo_dir).net(c) is not None, Path(zoo_dir)
+    path = checkpoint_path(zoo_dir, c)
+    return path.is_file(), path
 
 
 @dataclass(frozen=True)
@@ -130,9 +146,11 @@ def check_setting(s: Setting, frames: list[str] | None = None, zoo_dir: str | Pa
     if s.start not in starts(zoo_dir):
         raise ValueError(f"start must be one of {starts(zoo_dir)}, got {s.start!r}"
                          + ("" if s.start != START_NETWORK else " (the network start needs a zoo folder)"))
-    if s.start == START_NETWORK and not _checkpoint(zoo_dir, s).is_file():
-        raise ValueError(f"the zoo has no network for (K_total, K−, faces) = ({s.k_total}, {s.k_neg}, "
-                         f"{s.faces}) (no {_checkpoint(zoo_dir, s)}): choose the random start")
+    if s.start == START_NETWORK:
+        have, source = _network_source(zoo_dir, s)
+        if not have:
+            raise ValueError(f"the zoo has no network for (K_total, K−, faces) = ({s.k_total}, {s.k_neg}, "
+                             f"{s.faces}) (not in {source}): choose the random start")
     if frames is not None and s.frame not in frames:
         raise ValueError(f"unknown frame {s.frame!r}")
 
@@ -267,7 +285,7 @@ class Playground:
     include_real: bool = True
     oa_resolution: int = 160
     mesh_resolution: int = 96
-    zoo_dir: str | Path | None = None
+    zoo_dir: str | Path | None = field(default_factory=default_zoo)
     _loaders: dict[str, Callable[[], RGBDFrame]] = field(default_factory=dict, repr=False)
     _frames: dict[str, RGBDFrame] = field(default_factory=dict, repr=False)
     _samples: dict[tuple[str, int], Samples] = field(default_factory=dict, repr=False)

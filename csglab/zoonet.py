@@ -325,3 +325,64 @@ def train_shared(out_dir: str | os.PathLike, configs: Sequence[Config] = PAPER_Z
     (out / "zoo.json").write_text(json.dumps(provenance(), indent=1) + "\n")
     model.eval()
     return SharedTrainResult(model, path, step, spent, history)
+
+
+def estimate_seconds(steps: int, reference: str | os.PathLike | None = None) -> float | None:
+    """How long `train_shared` takes for ``steps`` steps, from the seconds per step that the ``reference``
+    zoo's provenance records (default: the shipped one); None when there is none to go by."""
+    try:
+        prov = load_zoo(reference).provenance
+    except ValueError:
+        return None
+    if not prov.get("steps"):
+        return None
+    return float(prov["train_seconds"]) / int(prov["steps"]) * steps
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m csglab.zoonet --out DIR [--steps N]``: train a shared zoo of the paper's 18 configurations
+    from scratch (what ``make zoo`` runs), saying first how long it takes; a rerun resumes it."""
+    import argparse
+    import sys
+
+    ap = argparse.ArgumentParser(prog="python -m csglab.zoonet", description=main.__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, required=True, help="run folder (checkpoint.pt, zoo.pt, zoo.json)")
+    ap.add_argument("--steps", type=int, default=None, help="training steps (default: the shipped zoo's)")
+    ap.add_argument("--reading", default=None, help=f"loss reading, one of {sorted(READINGS)} (default: "
+                                                    "the shipped zoo's)")
+    ap.add_argument("--scenes", type=int, default=None, help="training rooms (default: the shipped zoo's)")
+    ap.add_argument("--batch", type=int, default=None, help="images per step (default: the shipped zoo's)")
+    ap.add_argument("--threads", type=int, default=None, help="CPU threads for torch")
+    ap.add_argument("--quiet", action="store_true")
+    args = ap.parse_args(argv)
+    try:
+        shipped = load_zoo().provenance if pretrained_path().is_file() else {}
+        steps = args.steps or int(shipped.get("steps", 1000))
+        if steps < 1:
+            raise ValueError(f"--steps must be a positive integer, got {steps}")
+        cfg = TrainConfig.from_dict(shipped["config"]) if "config" in shipped else TrainConfig()
+        cfg = replace(cfg, scenes=args.scenes or cfg.scenes, batch=args.batch or cfg.batch, val_scenes=0)
+        reading = args.reading or shipped.get("reading", "split")
+        reading_weights(reading)
+        eta = estimate_seconds(steps)
+        if not args.quiet:
+            print(f"training a shared zoo of {len(PAPER_ZOO)} configurations: {steps} steps of {cfg.batch} "
+                  f"images, {cfg.scenes} rooms at {cfg.size[0]}x{cfg.size[1]}, {reading} loss"
+                  + ("" if eta is None else f"; about {eta / 3600:.1f} h on one core of this project's "
+                     "2-core CPU (the shipped zoo's pace), plus a few minutes to render the rooms on a first "
+                     "run") + f"; interrupt and rerun to resume -> {args.out}", flush=True)
+        r = train_shared(args.out, base=cfg, reading=reading, steps=steps, threads=args.threads,
+                         progress=not args.quiet)
+    except ValueError as e:
+        print(f"csglab.zoonet: error: {' '.join(str(e).split())}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("csglab.zoonet: interrupted; rerun the same command to resume", file=sys.stderr)
+        return 130
+    if not args.quiet:
+        print(f"{r.steps_done} steps in {r.seconds / 60:.1f} min -> {r.path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

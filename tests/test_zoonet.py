@@ -121,3 +121,42 @@ def test_pretrained_zoo_holds_the_papers_18_with_provenance():
     for key in ("reading", "steps", "images_seen", "train_seconds", "commit", "size"):
         assert key in z.provenance
     assert pretrained_path().stat().st_size < 60e6
+
+
+def _curve_rows():
+    """Score rows of a made-up study: AbsRel(net + 100) = 0.1 − 0.01·log10(images) on two frames, random + 1000
+    at 0.05, so the trend must find slope −0.01 per decade and reach 0.05 at 10^5 images."""
+    import numpy as np
+
+    rows = []
+    for frame in ("a", "b"):
+        rows.append({"key": "random/24:8", "config": "24:8", "start": "random", "steps": 1000, "absrel": 0.05,
+                     "frame": frame, "seed": 0})
+        for images in (100, 1000, 10000):
+            for steps in (0, 100, 200):
+                rows.append({"key": f"split@{images}/24:8", "run": "split", "snapshot": images // 10,
+                             "images_seen": images, "config": "24:8", "start": "network", "steps": steps,
+                             "absrel": 0.1 - 0.01 * np.log10(images) - 0.001 * steps / 100, "frame": frame,
+                             "seed": 0, "delta_remove": 0.001 if steps == 0 else None,
+                             "neg_per_pos": 1.5 if steps == 0 else None, "n_face_labels": 40})
+    return rows
+
+
+def test_training_curve_summary_trend_table_and_figure():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from csglab.study import summarise_curve, training_curve_figure, trend_table
+
+    s = summarise_curve(_curve_rows())
+    row = s["network"]["split@10000/24:8"]
+    assert row["absrel_100"] == pytest.approx(0.1 - 0.04 - 0.001)
+    assert row["vs_random1000_100"] == {"d_mean": pytest.approx(0.1 - 0.04 - 0.001 - 0.05), "wins": 0, "of": 2}
+    assert row["delta_remove_positive"] == 1.0 and row["neg_per_pos_mean"] == 1.5
+    fit = s["trend"]["split/24:8"]["net+100"]
+    assert fit["slope_per_decade"] == pytest.approx(-0.01)
+    assert fit["images_to_random1000"] == pytest.approx(10 ** 4.9, rel=1e-6)  # 0.099 − 0.01·x = 0.05
+    table = trend_table({"summary": s, "runs": {"split": "x"}})
+    assert table.loc[("split", "24:8"), "snapshots"] == 3
+    fig = training_curve_figure({"summary": s, "runs": {"split": "x"}})
+    assert len(fig.axes) == 1 and fig.axes[0].get_xscale() == "log"
