@@ -124,8 +124,8 @@ def test_pretrained_zoo_holds_the_papers_18_with_provenance():
 
 
 def _curve_rows():
-    """Score rows of a made-up study: AbsRel(net + 100) = 0.1 − 0.01·log10(images) on two frames, random + 1000
-    at 0.05, so the trend must find slope −0.01 per decade and reach 0.05 at 10^5 images."""
+    """Score rows of a made-up study: AbsRel(net + 100) = 0.099 − 0.01·log10(images) on two frames, random +
+    1000 at 0.05, so the trend must find slope −0.01 per decade and reach 0.05 at 10^4.9 images."""
     import numpy as np
 
     rows = []
@@ -151,7 +151,8 @@ def test_training_curve_summary_trend_table_and_figure():
     s = summarise_curve(_curve_rows())
     row = s["network"]["split@10000/24:8"]
     assert row["absrel_100"] == pytest.approx(0.1 - 0.04 - 0.001)
-    assert row["vs_random1000_100"] == {"d_mean": pytest.approx(0.1 - 0.04 - 0.001 - 0.05), "wins": 0, "of": 2}
+    want = {"d_mean": pytest.approx(0.1 - 0.04 - 0.001 - 0.05), "wins": 0, "of": 2}
+    assert row["vs_random1000_100"] == want
     assert row["delta_remove_positive"] == 1.0 and row["neg_per_pos_mean"] == 1.5
     fit = s["trend"]["split/24:8"]["net+100"]
     assert fit["slope_per_decade"] == pytest.approx(-0.01)
