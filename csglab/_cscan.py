@@ -9,8 +9,9 @@ over its guidance points and the guidance point nearest to its centre. Nothing i
 (point, primitive) pair, which is what makes it fast: the dense (N, K, f) tensors of the
 autograd reference never exist.
 
-The source is compiled once with the system C compiler (``cc -O3 -march=native -fopenmp``) into
-``csglab.data.cache_dir()/kernels`` and loaded with ctypes. Where there is no compiler, `load()`
+The source, ``csglab/kernels/scan.c``, is compiled once with the system C compiler (``cc -O3 -march=native
+-fopenmp -Wall -Wextra``) into ``csglab.data.cache_dir()/kernels``, keyed by the source and this CPU's model
+and flags, and loaded with ctypes. Where there is no compiler, `load()`
 returns None and the losses use the equivalent chunked torch scan instead.
 """
 
@@ -27,402 +28,8 @@ from pathlib import Path
 
 import torch
 
-SOURCE = r"""
-#include <float.h>
-#include <math.h>
-#include <stdint.h>
-#include <stdlib.h>
-#include <omp.h>
-#if defined(__SSE__)
-#include <xmmintrin.h>  /* flush denormals to zero inside the kernel only (they are ~100x slower) */
-#define FTZ_ON() unsigned int csr_saved = _mm_getcsr(); _mm_setcsr(csr_saved | 0x8040)
-#define FTZ_OFF() _mm_setcsr(csr_saved)
-#else
-#define FTZ_ON()
-#define FTZ_OFF()
-#endif
-
-/* e^x for |x| <= 87 to ~2 ulp, branch-free so that the `omp simd` loops inline and vectorise it
-   (cheaper than a call to libmvec's vector expf): x = n ln2 + f (Cody-Waite split of ln2),
-   e^f by its degree-6 Taylor polynomial (|f| <= ln2/2, truncation error 1.2e-7), 2^n by its bits.
-   Every caller clamps x to [-80, 80], so 2^n stays a normal float. */
-static inline float exp_fast(float x) {
-    float n = __builtin_floorf(x * 1.44269504088896341f + 0.5f);
-    float f = x - n * 0.693145751953125f - n * 1.428606765330187e-6f;
-    float p = 1.f / 720.f;
-    p = p * f + 1.f / 120.f; p = p * f + 1.f / 24.f; p = p * f + 1.f / 6.f;
-    p = p * f + 0.5f; p = p * f + 1.f; p = p * f + 1.f;
-    int32_t bits = ((int32_t)n + 127) << 23;
-    float scale;
-    __builtin_memcpy(&scale, &bits, sizeof scale);
-    return p * scale;
-}
-
-#define LANES 32  /* points per block (two AVX-512 vectors): 16 scanned 15-20 % slower */
-#define FMAX 64
-#define CLAMP80(u) ((u) > 80.f ? 80.f : ((u) < -80.f ? -80.f : (u)))
-
-static void top_insert(float *v, int32_t *ix, int G, float val, int32_t idx) {
-    /* v holds G values, v[0] is kept the largest: replace it and restore. */
-    v[0] = val; ix[0] = idx;
-    int w = 0;
-    for (int g = 1; g < G; g++) if (v[g] > v[w]) w = g;
-    if (w) { float t = v[0]; v[0] = v[w]; v[w] = t; int32_t u = ix[0]; ix[0] = ix[w]; ix[w] = u; }
-}
-
-/* Gradient buffer of one term: dn (K*F*3), db (K*F), dd (K). */
-#define GRAD_SIZE(K, F) ((int64_t)(K) * (F) * 4 + (K))
-
-/* Add gphi * dphi_k/dtheta to a gradient buffer g for one point (x, y, z) with phi_k's softmax
-   weights w_i and halfspaces h_i (stride LANES): dphi/dn_i = w_i x, dphi/db_i = w_i,
-   dphi/ddelta = sum_i w_i (h_i - phi) / delta. */
-static inline void add_grad(double *g, int K, int F, int k, float gphi, const float *w, const float *h,
-                            float phi, float dk, float x, float y, float z) {
-    float dd = 0.f;
-    for (int i = 0; i < F; i++) {
-        float gw = gphi * w[i * LANES];
-        double *g3 = g + ((int64_t)k * F + i) * 3;
-        g3[0] += gw * x; g3[1] += gw * y; g3[2] += gw * z;
-        g[(int64_t)K * F * 3 + (int64_t)k * F + i] += gw;
-        dd += gw * (h[i * LANES] - phi);
-    }
-    g[(int64_t)K * F * 4 + k] += dd / dk;
-}
-
-/* S primitive sets over the same points (an ensemble's models on one frame): set s has set_k[s]
-   primitives, its set_kpos[s] positives first; nrm, bias, delta, ctr, the top / nearest lists hold the
-   sets one after the other. Per thread: vals 6 per set, grads 4 R_s per set one after the other (R_s =
-   GRAD_SIZE(set_k[s], F)). The per-point outputs (arg_pos ... sum_neg) are written for S = 1 only. */
-int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int S, const int *set_k,
-             const int *set_kpos, int F, const float *nrm_all, const float *bias_all, const float *delta_all,
-             const float *ctr_all, float sigma, int G, float tau, int neg_guide, int carve, float split,
-             int nthreads, int32_t *arg_pos, float *sum_pos, int32_t *arg_neg, float *sum_neg,
-             float *topv, int32_t *topi, float *locv, int32_t *loci, double *vals, double *grads) {
-    if (F > FMAX) return -1;
-    int nblocks = (n + LANES - 1) / LANES;
-    int64_t *koff = malloc(sizeof(int64_t) * (S + 1)), *roff = malloc(sizeof(int64_t) * (S + 1));
-    if (!koff || !roff) { free(koff); free(roff); return -2; }
-    int Kmax = 1;
-    koff[0] = roff[0] = 0;
-    for (int s = 0; s < S; s++) {
-        koff[s + 1] = koff[s] + set_k[s]; roff[s + 1] = roff[s] + GRAD_SIZE(set_k[s], F);
-        Kmax = set_k[s] > Kmax ? set_k[s] : Kmax;
-    }
-    int64_t Kall = koff[S], Rall = roff[S];
-    int failed = 0;
-    #pragma omp parallel num_threads(nthreads)
-    {
-        FTZ_ON();
-        int t = omp_get_thread_num();
-        float *tv_all = topv + t * Kall * G; int32_t *ti_all = topi + t * Kall * G;
-        float *lv_all = locv + t * Kall; int32_t *li_all = loci + t * Kall;
-        double *val_all = vals + 6 * S * t;    /* per set: free, surface SSE, overlap+-, hidden, wrong */
-        double *gs_all = grads + 4 * Rall * t; /* per set, gradients of: free, surface SSE, overlap, hidden */
-        for (int64_t j = 0; j < Kall * G; j++) { tv_all[j] = FLT_MAX; ti_all[j] = -1; }
-        for (int64_t k = 0; k < Kall; k++) { lv_all[k] = FLT_MAX; li_all[k] = -1; }
-        for (int j = 0; j < 6 * S; j++) val_all[j] = 0.0;
-        for (int64_t j = 0; j < 4 * Rall; j++) gs_all[j] = 0.0;
-        /* per block of LANES points and every primitive k of a set: halfspaces H, softmax weights W, phi,
-           C, dC, 1 / sum of W */
-        float *H = malloc(sizeof(float) * Kmax * F * LANES), *W = malloc(sizeof(float) * Kmax * F * LANES);
-        float *PHI = malloc(sizeof(float) * Kmax * LANES), *CK = malloc(sizeof(float) * Kmax * LANES);
-        float *DC = malloc(sizeof(float) * Kmax * LANES), *SINV = malloc(sizeof(float) * Kmax * LANES);
-        if (!H || !W || !PHI || !CK || !DC || !SINV) {
-            #pragma omp atomic write
-            failed = 1;
-        }
-        float x[LANES], y[LANES], z[LANES], m[LANES], s[LANES];
-        float bp[LANES], bn[LANES], sp[LANES], sn[LANES], gp[LANES], gn[LANES], d2[LANES];
-        int32_t ap[LANES], an[LANES];
-        #pragma omp for schedule(static)
-        for (int blk = 0; blk < nblocks; blk++) {
-            if (failed) continue;
-            int base = blk * LANES;
-            int nl = n - base < LANES ? n - base : LANES;
-            float lox = FLT_MAX, loy = FLT_MAX, loz = FLT_MAX, hix = -FLT_MAX, hiy = -FLT_MAX, hiz = -FLT_MAX;
-            int guide_pos = 0;
-            for (int l = 0; l < LANES; l++) {
-                int p = base + (l < nl ? l : 0);
-                x[l] = pts[3 * p]; y[l] = pts[3 * p + 1]; z[l] = pts[3 * p + 2];
-                gp[l] = l < nl && lab[p] > 0.5f;  /* padding lanes (l >= nl) never guide */
-                guide_pos |= gp[l] > 0.5f;
-                lox = x[l] < lox ? x[l] : lox; hix = x[l] > hix ? x[l] : hix;
-                loy = y[l] < loy ? y[l] : loy; hiy = y[l] > hiy ? y[l] : hiy;
-                loz = z[l] < loz ? z[l] : loz; hiz = z[l] > hiz ? z[l] : hiz;
-            }
-            /* the block's bounding sphere: centre (bx, by, bz), radius rb */
-            float bx = 0.5f * (lox + hix), by = 0.5f * (loy + hiy), bz = 0.5f * (loz + hiz);
-            float rb = 0.5f * sqrtf((hix - lox) * (hix - lox) + (hiy - loy) * (hiy - loy)
-                                    + (hiz - loz) * (hiz - loz)) * 1.0001f + 1e-6f;
-            for (int q = 0; q < S; q++) {  /* primitive set q */
-            const int K = set_k[q], kpos = set_kpos[q];
-            const int64_t k0 = koff[q], R = GRAD_SIZE(K, F);
-            const float *nrm = nrm_all + k0 * F * 3, *bias = bias_all + k0 * F, *delta = delta_all + k0;
-            const float *ctr = ctr_all + 3 * k0;
-            float *tv = tv_all + k0 * G, *lv = lv_all + k0;
-            int32_t *ti = ti_all + k0 * G, *li = li_all + k0;
-            double *val = val_all + 6 * q, *gs = gs_all + 4 * roff[q];
-            int guide_neg = 0;
-            for (int l = 0; l < LANES; l++) {
-                bp[l] = FLT_MAX; bn[l] = FLT_MAX; sp[l] = 0.f; sn[l] = 0.f; ap[l] = 0; an[l] = kpos;
-                /* negatives' guide points (neg_guide): 0 free (y = 0), 1 occupied (y = 1), 2 free points
-                   the positives cover (O+ > 1/2: set below, once the positives are scanned) */
-                float yl = lab[base + l];
-                gn[l] = l < nl && (neg_guide == 1 ? yl > 0.5f : neg_guide == 0 && yl <= 0.5f);
-                guide_neg |= gn[l] > 0.5f;
-            }
-            /* pass 1: every primitive; keep arg-min phi, sum C, guidance, nearest */
-            for (int k = 0; k < K; k++) {
-                if (k == kpos && neg_guide == 2 && kpos > 0) {
-                    guide_neg = 0;
-                    for (int l = 0; l < LANES; l++) {
-                        gn[l] = l < nl && lab[base + l] <= 0.5f && CK[ap[l] * LANES + l] > 0.5f;
-                        guide_neg |= gn[l] > 0.5f;
-                    }
-                }
-                float dk = delta[k], inv = 1.0f / dk;
-                float (*h)[LANES] = (float (*)[LANES])(H + (int64_t)k * F * LANES);
-                float (*w)[LANES] = (float (*)[LANES])(W + (int64_t)k * F * LANES);
-                float *phi = PHI + k * LANES, *c = CK + k * LANES, *dc = DC + k * LANES;
-                const float *nk = nrm + (int64_t)k * F * 3, *bk = bias + (int64_t)k * F;
-                float *kv = tv + (int64_t)k * G; int32_t *kix = ti + (int64_t)k * G;
-                float worst = kv[0];
-                float cx = ctr[3 * k], cy = ctr[3 * k + 1], cz = ctr[3 * k + 2];
-                int pos = k < kpos;
-                float *bb = pos ? bp : bn, *ss = pos ? sp : sn;
-                int32_t *aa = pos ? ap : an;
-                /* Far block by its bounding sphere: h_i is |n_i|-Lipschitz, so on the whole block
-                   m(x) >= mb = max_i h_i(b) - |n|max rb. Where sigma*mb > 20 the block is far (see
-                   below); if moreover no guide point can enter the top-G (mb >= worst) nor come nearer
-                   the centre than the nearest so far, nothing of k is evaluated on it: phi = mb (it
-                   only ranks primitives that are all far), C = dC = 0 (nothing is added to S). */
-                float mb = -FLT_MAX, nmax = 0.f;
-                for (int i = 0; i < F; i++) {
-                    float hb = nk[3 * i] * bx + nk[3 * i + 1] * by + nk[3 * i + 2] * bz + bk[i];
-                    float nn = nk[3 * i] * nk[3 * i] + nk[3 * i + 1] * nk[3 * i + 1]
-                               + nk[3 * i + 2] * nk[3 * i + 2];
-                    mb = hb > mb ? hb : mb; nmax = nn > nmax ? nn : nmax;
-                }
-                mb -= sqrtf(nmax) * rb;
-                if (sigma * mb > 20.f) {
-                    float dcb = sqrtf((bx - cx) * (bx - cx) + (by - cy) * (by - cy)
-                                      + (bz - cz) * (bz - cz)) - rb;
-                    if (!(pos ? guide_pos : guide_neg) || (mb >= worst && dcb > 0.f && dcb * dcb >= lv[k])) {
-                        #pragma omp simd
-                        for (int l = 0; l < LANES; l++) {
-                            int better = mb < bb[l];
-                            bb[l] = better ? mb : bb[l]; aa[l] = better ? k : aa[l];
-                            phi[l] = mb; c[l] = 0.f; dc[l] = 0.f; SINV[k * LANES + l] = 0.f;
-                        }
-                        continue;
-                    }
-                }
-                for (int i = 0; i < F; i++) {
-                    float a = nk[3 * i], b = nk[3 * i + 1], e = nk[3 * i + 2], o = bk[i];
-                    #pragma omp simd
-                    for (int l = 0; l < LANES; l++) h[i][l] = a * x[l] + b * y[l] + e * z[l] + o;
-                }
-                #pragma omp simd
-                for (int l = 0; l < LANES; l++) { m[l] = h[0][l]; s[l] = 0.f; }
-                for (int i = 1; i < F; i++) {
-                    #pragma omp simd
-                    for (int l = 0; l < LANES; l++) m[l] = h[i][l] > m[l] ? h[i][l] : m[l];
-                }
-                /* Far block: phi >= m, so where sigma*m > 20 on every lane C_k <= e^-20 = 2e-9 and
-                   dC/dphi <= sigma*2e-9: skip the exponentials, with C = dC = 0 and phi = m (a lower
-                   bound, used only to rank primitives that are all as far). No guide lane can enter
-                   the top-G either (phi >= m >= worst), so guidance is unchanged. */
-                const float *gmk = k < kpos ? gp : gn;
-                float mlo = FLT_MAX, mg = FLT_MAX;  /* min m over the lanes, and over the guide lanes */
-                #pragma omp simd reduction(min:mlo, mg)
-                for (int l = 0; l < LANES; l++) {
-                    mlo = m[l] < mlo ? m[l] : mlo;
-                    float mm = gmk[l] > 0.5f ? m[l] : FLT_MAX;
-                    mg = mm < mg ? mm : mg;
-                }
-                int far = sigma * mlo > 20.f && mg >= worst;
-                if (far) {
-                    #pragma omp simd
-                    for (int l = 0; l < LANES; l++) {
-                        phi[l] = m[l]; c[l] = 0.f; dc[l] = 0.f; SINV[k * LANES + l] = 0.f;
-                    }
-                } else {
-                for (int i = 0; i < F; i++) {
-                    #pragma omp simd
-                    for (int l = 0; l < LANES; l++) {
-                        float u = dk * (h[i][l] - m[l]);  /* <= 0, clamped: no (slow) denormals */
-                        w[i][l] = exp_fast(u < -80.f ? -80.f : u);
-                        s[l] += w[i][l];
-                    }
-                }
-                #pragma omp simd
-                for (int l = 0; l < LANES; l++) {
-                    phi[l] = m[l] + logf(s[l]) * inv;
-                    float u = CLAMP80(sigma * phi[l]);
-                    float eu = exp_fast(u), ck = 1.0f / (1.0f + eu);
-                    c[l] = ck;
-                    dc[l] = -sigma * ck * (eu * ck);  /* dC/dphi; 1 - C = e^u C, no cancellation */
-                    SINV[k * LANES + l] = 1.0f / s[l];  /* softmax_i(delta h) = w_i SINV (used lazily) */
-                }
-                }
-                const float *gm = pos ? gp : gn;  /* 1 where a point guides this set */
-                #pragma omp simd
-                for (int l = 0; l < LANES; l++) {
-                    int better = phi[l] < bb[l];
-                    bb[l] = better ? phi[l] : bb[l]; aa[l] = better ? k : aa[l]; ss[l] += c[l];
-                }
-                /* guidance: the G smallest phi_k over guide points; rarely anything to insert. Nearest: only
-                   where the block's sphere can come nearer the centre than the nearest so far. */
-                if (!(pos ? guide_pos : guide_neg)) continue;
-                float dcb = sqrtf((bx - cx) * (bx - cx) + (by - cy) * (by - cy) + (bz - cz) * (bz - cz)) - rb;
-                int can_near = dcb <= 0.f || dcb * dcb < lv[k];
-                int any = 0;
-                #pragma omp simd reduction(|:any)
-                for (int l = 0; l < LANES; l++) any |= gm[l] > 0.5f && phi[l] < worst;
-                if (any)
-                    for (int l = 0; l < nl; l++)
-                        if (gm[l] > 0.5f && phi[l] < kv[0]) top_insert(kv, kix, G, phi[l], base + l);
-                if (!can_near) continue;
-                float lo = FLT_MAX;
-                #pragma omp simd reduction(min:lo)
-                for (int l = 0; l < LANES; l++) {
-                    float dx = x[l] - cx, dy = y[l] - cy, dz = z[l] - cz;
-                    d2[l] = gm[l] > 0.5f ? dx * dx + dy * dy + dz * dz : FLT_MAX;
-                    lo = d2[l] < lo ? d2[l] : lo;
-                }
-                if (lo < lv[k])
-                    for (int l = 0; l < nl; l++)
-                        if (d2[l] < lv[k]) { lv[k] = d2[l]; li[k] = base + l; }
-            }
-            /* pass 2, sample loss: O = relu(O+ - O-) (carve 0; carve 1: O+ (1 - O-)); O = O+ without
-               negatives; O+- = C of the arg-min phi; SSE = sum (O - y)^2 over free / surface points and
-               its exact gradient, which reaches only the winners: dSSE/dphi+- = 2 (O - y) dO/dC+- dC/dphi
-               (zero where relu clips); with split s the positive's share is (1 - s) of that plus
-               s 2 (O+ - y) dC+/dphi (the positives' own error, as if there were no negatives).
-               Hidden (with negatives): sum over free points with y = 0 under a negative (O- > 1/2) of
-               O+^2, its gradient through O+ only. */
-            for (int l = 0; l < nl; l++) {
-                int kp = ap[l], kn = an[l];
-                float cp = CK[kp * LANES + l], cn = K > kpos ? CK[kn * LANES + l] : 0.f;
-                float o = cp, dop = 1.f, don = 0.f;
-                if (K > kpos && carve == 1) { o = cp * (1.f - cn); dop = 1.f - cn; don = -cp; }
-                else if (K > kpos) { o = cp - cn; dop = o > 0.f; don = -dop; o = o > 0.f ? o : 0.f; }
-                float yl = lab[base + l], r = o - yl;
-                int fr = isfree[base + l] > 0.5f;
-                val[fr ? 0 : 1] += (double)r * r;
-                val[5] += (o >= 0.5f) != (yl >= 0.5f);  /* misclassified (S->R's score) */
-                double *g = gs + (fr ? 0 : R);
-                for (int set = 0; set < (K > kpos ? 2 : 1); set++) {
-                    int k = set ? kn : kp;
-                    float gr = set ? r * don : (K > kpos ? (1.f - split) * r * dop + split * (cp - yl) : r);
-                    float gphi = 2.0f * gr * DC[k * LANES + l] * SINV[k * LANES + l];
-                    if (gphi != 0.f)
-                        add_grad(g, K, F, k, gphi, W + (int64_t)k * F * LANES + l,
-                                 H + (int64_t)k * F * LANES + l, PHI[k * LANES + l], delta[k],
-                                 x[l], y[l], z[l]);
-                }
-                if (K > kpos && fr && yl <= 0.5f && cn > 0.5f) {
-                    val[4] += (double)cp * cp;
-                    float gphi = 2.0f * cp * DC[kp * LANES + l] * SINV[kp * LANES + l];
-                    if (gphi != 0.f)
-                        add_grad(gs + 3 * R, K, F, kp, gphi, W + (int64_t)kp * F * LANES + l,
-                                 H + (int64_t)kp * F * LANES + l, PHI[kp * LANES + l], delta[kp],
-                                 x[l], y[l], z[l]);
-                }
-            }
-            /* pass 3, overlap: sum_x relu(S(x) - tau)^2 per set (the caller divides by N) and its
-               exact gradient, dL/dphi_k = 2 (S - tau) dC_k/dphi_k, for every k of the set. */
-            double *g = gs + 2 * R;
-            for (int set = 0; set < 2; set++) {
-                const float *Ssum = set ? sn : sp;
-                float on[LANES];
-                int any = 0;
-                for (int l = 0; l < LANES; l++) {
-                    on[l] = (l < nl && Ssum[l] > tau) ? 2.0f * (Ssum[l] - tau) : 0.0f;
-                    any |= on[l] != 0.f;
-                }
-                if (!any) continue;
-                for (int l = 0; l < nl; l++)
-                    if (Ssum[l] > tau) val[2 + set] += (double)(Ssum[l] - tau) * (Ssum[l] - tau);
-                for (int k = set ? kpos : 0; k < (set ? K : kpos); k++) {
-                    const float *dc = DC + k * LANES, *phi = PHI + k * LANES, *si = SINV + k * LANES;
-                    float gl[LANES];
-                    int act = 0;
-                    #pragma omp simd reduction(|:act)
-                    for (int l = 0; l < LANES; l++) { gl[l] = on[l] * dc[l] * si[l]; act |= gl[l] != 0.f; }
-                    if (!act) continue;
-                    float gdk = 0.f;
-                    for (int i = 0; i < F; i++) {
-                        const float *wi = W + ((int64_t)k * F + i) * LANES;
-                        const float *hi = H + ((int64_t)k * F + i) * LANES;
-                        float sx = 0.f, sy = 0.f, sz = 0.f, sb = 0.f, sd = 0.f;
-                        #pragma omp simd reduction(+:sx, sy, sz, sb, sd)
-                        for (int l = 0; l < LANES; l++) {
-                            float gw = gl[l] * wi[l];
-                            sx += gw * x[l]; sy += gw * y[l]; sz += gw * z[l]; sb += gw;
-                            sd += gw * (hi[l] - phi[l]);
-                        }
-                        double *g3 = g + ((int64_t)k * F + i) * 3;
-                        g3[0] += sx; g3[1] += sy; g3[2] += sz;
-                        g[(int64_t)K * F * 3 + (int64_t)k * F + i] += sb;
-                        gdk += sd;
-                    }
-                    g[(int64_t)K * F * 4 + k] += gdk / delta[k];
-                }
-            }
-            if (S == 1)
-                for (int l = 0; l < nl; l++) {
-                    arg_pos[base + l] = ap[l]; sum_pos[base + l] = sp[l];
-                    arg_neg[base + l] = K > kpos ? an[l] : -1; sum_neg[base + l] = sn[l];
-                }
-            }  /* sets */
-        }
-        free(H); free(W); free(PHI); free(CK); free(DC); free(SINV);
-        FTZ_OFF();
-    }
-    free(koff); free(roff);
-    return failed ? -2 : 0;
-}
-
-/* One epoch of the polishing sampler (csglab.fit): deal each of n points into subset
-   s = floor(u / fraction) for u uniform in [0, 1) (a point with s >= steps sits this epoch out),
-   so the `steps` subsets are disjoint and each is a uniform random subset taking every point with
-   probability `fraction`; then write subset 0, 1, ... one after another, each in the input order
-   (a stable counting sort), and their bounds in start[0..steps]. u comes from a counter-based
-   splitmix64 of (seed, i). `slot` is scratch for n int32. */
-int csg_epoch(int64_t n, int64_t steps, double fraction, uint64_t seed, const float *pts,
-              const float *lab, const int8_t *kind, int32_t *slot, int64_t *start, float *opts,
-              float *olab, int8_t *okind) {
-    if (steps < 1 || !(fraction > 0.0) || steps * fraction > 1.0 + 1e-9) return -1;
-    int64_t *pos = calloc(steps + 1, sizeof(int64_t));
-    if (!pos) return -2;
-    double inv = 1.0 / fraction;
-    for (int64_t i = 0; i < n; i++) {
-        uint64_t z = seed + (uint64_t)(i + 1) * 0x9E3779B97F4A7C15ull;
-        z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
-        z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
-        z ^= z >> 31;
-        int64_t s = (int64_t)((double)(z >> 11) * 0x1.0p-53 * inv);
-        s = s < steps ? s : steps;
-        slot[i] = (int32_t)s;
-        pos[s]++;
-    }
-    for (int64_t s = 0, total = 0; s <= steps; s++) {
-        int64_t c = pos[s];
-        start[s] = pos[s] = total;
-        total += c;
-    }
-    for (int64_t i = 0; i < n; i++) {
-        int32_t s = slot[i];
-        if (s == steps) continue;
-        int64_t o = pos[s]++;
-        opts[3 * o] = pts[3 * i]; opts[3 * o + 1] = pts[3 * i + 1]; opts[3 * o + 2] = pts[3 * i + 2];
-        olab[o] = lab[i]; okind[o] = kind[i];
-    }
-    free(pos);
-    return 0;
-}
-"""
+SOURCE = (Path(__file__).parent / "kernels" / "scan.c").read_text()
+"""The kernel's C source (``csglab/kernels/scan.c``)."""
 
 _LIB: ctypes.CDLL | None | bool = False  # False: not tried yet
 
@@ -438,7 +45,7 @@ def _build(source: str, out: Path) -> None:
         # -ffast-math only when compiling (vectorised logf from glibc's libmvec; the source uses
         # FLT_MAX, never inf, and clamps exp's argument, so finite-math is safe); linking without it
         # keeps crtfastmath (which would flush denormals process-wide) out of the library.
-        subprocess.run([cc, "-O3", "-march=native", "-ffast-math", "-fopenmp",
+        subprocess.run([cc, "-O3", "-march=native", "-ffast-math", "-fopenmp", "-Wall", "-Wextra",
                         "-fPIC", "-c", str(src), "-o", str(obj)],
                        check=True, capture_output=True, timeout=120)
         subprocess.run([cc, "-shared", "-fopenmp", str(obj), "-o", str(so), "-lm"],
@@ -446,8 +53,19 @@ def _build(source: str, out: Path) -> None:
         os.replace(so, out)  # atomic: concurrent builders never see a half-written library
 
 
+def _cpu_id() -> str:
+    """The CPU's model name and instruction-set flags (Linux), part of a build's cache key: a
+    ``-march=native`` library is never loaded on a CPU it was not built for, even from a shared cache."""
+    try:
+        info = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return ""
+    keep = [line for line in info.splitlines() if line.startswith(("model name", "flags", "Features"))]
+    return "\n".join(dict.fromkeys(keep))
+
+
 def compile_kernel(source: str, name: str, functions: tuple[str, ...]) -> ctypes.CDLL | None:
-    """Compile C ``source`` once (``cc -O3 -march=native -fopenmp``) into
+    """Compile C ``source`` once (``cc -O3 -march=native -fopenmp -Wall -Wextra``) into
     ``csglab.data.cache_dir()/kernels/{name}_{hash}.so`` and load it, each of ``functions`` returning
     int; None where that is impossible (no compiler, a failed build, or ``CSGLAB_NO_CKERNEL=1``).
     Shared by every C kernel of the package (this scan, `csglab.render`'s tracer)."""
@@ -455,7 +73,8 @@ def compile_kernel(source: str, name: str, functions: tuple[str, ...]) -> ctypes
         return None
     from csglab.data import cache_dir
 
-    tag = hashlib.sha1((source + os.uname().machine + os.uname().nodename).encode()).hexdigest()[:12]
+    key = source + os.uname().machine + os.uname().nodename + _cpu_id()
+    tag = hashlib.sha1(key.encode()).hexdigest()[:12]
     path = cache_dir() / "kernels" / f"{name}_{tag}.so"
     try:
         if not path.exists():

@@ -13,9 +13,8 @@ Three layers, each usable alone:
 
 Fits follow paper supp. "Primitives by Descent Alone": a random start (`csglab.fit.random_start`)
 polished by `csglab.fit.polish` with its default losses and schedule, rendered by sphere tracing
-(`csglab.render.render`) and scored by `csglab.metrics.evaluate`. The network start comes from a trained
-zoo: by default the pretrained one shipped with the kit (`default_zoo`), or `Playground(zoo_dir=…)` (a
-shared zoo file or a `csglab.ensemble` folder); with ``zoo_dir=None`` only the random start is offered.
+(`csglab.render.render`) and scored by `csglab.metrics.evaluate`. The network start comes from the shipped
+pretrained zoo (`default_zoo`) or `Playground(zoo_dir=…)`; with ``zoo_dir=None`` only random starts.
 Frames are fitted at 120 × 160 (H × W) by default, with the paper's 1M free-space samples at
 240 × 320 scaled to the pixel count (250k).
 """
@@ -90,21 +89,17 @@ def starts(zoo_dir: str | Path | None = None) -> tuple[str, ...]:
 def default_zoo() -> Path | None:
     """The zoo a playground offers by default: the pretrained one shipped with the kit, where present."""
     from csglab.zoonet import pretrained_path
-
     return pretrained_path() if pretrained_path().is_file() else None
 
 
 def _network_source(zoo_dir: str | Path, s: Setting) -> tuple[bool, Path]:
     """(whether ``zoo_dir`` has a network for ``s``'s configuration, the file it would come from)."""
     from csglab.ensemble import Config, checkpoint_path
+    from csglab.zoonet import load_zoo
 
     c = Config(s.k_total, s.k_neg, s.faces)
-    if Path(zoo_dir).is_file():
-        from csglab.zoonet import load_zoo
-
-        return load_zoo(zoo_dir).net(c) is not None, Path(zoo_dir)
-    path = checkpoint_path(zoo_dir, c)
-    return path.is_file(), path
+    path = Path(zoo_dir) if Path(zoo_dir).is_file() else checkpoint_path(zoo_dir, c)
+    return (load_zoo(path).net(c) is not None if path == Path(zoo_dir) else path.is_file()), path
 
 
 @dataclass(frozen=True)
@@ -146,11 +141,9 @@ def check_setting(s: Setting, frames: list[str] | None = None, zoo_dir: str | Pa
     if s.start not in starts(zoo_dir):
         raise ValueError(f"start must be one of {starts(zoo_dir)}, got {s.start!r}"
                          + ("" if s.start != START_NETWORK else " (the network start needs a zoo folder)"))
-    if s.start == START_NETWORK:
-        have, source = _network_source(zoo_dir, s)
-        if not have:
-            raise ValueError(f"the zoo has no network for (K_total, K−, faces) = ({s.k_total}, {s.k_neg}, "
-                             f"{s.faces}) (not in {source}): choose the random start")
+    if s.start == START_NETWORK and not (found := _network_source(zoo_dir, s))[0]:
+        raise ValueError(f"the zoo has no network for (K_total, K−, faces) = ({s.k_total}, {s.k_neg}, "
+                         f"{s.faces}) (not in {found[1]}): choose the random start")
     if frames is not None and s.frame not in frames:
         raise ValueError(f"unknown frame {s.frame!r}")
 

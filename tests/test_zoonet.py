@@ -161,3 +161,15 @@ def test_training_curve_summary_trend_table_and_figure():
     assert table.loc[("split", "24:8"), "snapshots"] == 3
     fig = training_curve_figure({"summary": s, "runs": {"split": "x"}})
     assert len(fig.axes) == 1 and fig.axes[0].get_xscale() == "log"
+
+
+def test_playground_network_start_from_a_shared_zoo_file(run):
+    from csglab.playground import Playground, Setting, check_setting, starts
+
+    out, _ = run
+    assert starts(out / "zoo.pt") == ("random", "network")
+    with pytest.raises(ValueError, match="not in"):
+        check_setting(Setting("room_000", 12, 4, start="network"), zoo_dir=out / "zoo.pt")
+    pg = Playground(size=(36, 48), n_free=2000, include_real=False, zoo_dir=out / "zoo.pt")
+    view = pg.fit(Setting("room_000", 4, 1, 6, 5, 0, start="network"))
+    assert view.setting.start == "network" and 0 < view.metrics["absrel"] < 1
