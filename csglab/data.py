@@ -42,10 +42,6 @@ __all__ = [
     "load_rgbd",
     "save_frame",
     "load_frame_dir",
-    "load_nyu_mat",
-    "nyu_split",
-    "NYU_N_TRAIN",
-    "NYU_N_TEST",
     "real_rgbd_dir",
     "load_real_frame",
     "cache_dir",
@@ -61,9 +57,22 @@ class MissingFileError(FileNotFoundError, ValueError):
 
 def _require_file(path: str | os.PathLike) -> Path:
     p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{p} is a folder, not a file")
     if not p.is_file():
         raise MissingFileError(f"missing file: {p}")
     return p
+
+
+def _open_image(path: Path, what: str) -> Image.Image:
+    """``path`` opened and decoded by PIL, or ValueError naming the file (corrupt, truncated, no image)."""
+    try:
+        img = Image.open(path)
+        img.load()
+    except Exception as e:  # PIL raises UnidentifiedImageError, OSError (truncated), SyntaxError, ...
+        raise ValueError(f"{what} {path} is not an image that can be read ({type(e).__name__}: "
+                         f"{' '.join(str(e).split())[:80]})") from None
+    return img
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -211,6 +220,11 @@ NYU_CAMERA = Camera(518.86, 519.47, 325.58, 253.74, 640, 480)
 # --------------------------------------------------------------------------- frame
 
 
+DEPTH_RANGE_M = (0.05, 100.0)
+"""Plausible depths in metres (indoor RGB-D to outdoor LiDAR): a frame whose median valid depth lies outside
+is refused by `load_rgbd` as in the wrong units (millimetres read as metres, or the reverse)."""
+
+
 def _check_depth(depth: np.ndarray) -> None:
     if depth.ndim != 2:
         raise ValueError(f"depth must be (H, W), got shape {depth.shape}")
@@ -218,6 +232,18 @@ def _check_depth(depth: np.ndarray) -> None:
         raise ValueError("depth contains NaN or inf values (mark missing depth with 0 instead)")
     if np.any(depth < 0):
         raise ValueError("depth contains negative values (depth is metres along z, 0 = invalid)")
+
+
+def _check_depth_units(depth: np.ndarray, path: Path) -> None:
+    """The median valid depth must lie in `DEPTH_RANGE_M`: else the file's units are not the ones assumed."""
+    valid = depth[depth > 0]
+    if not len(valid):
+        raise ValueError(f"depth image {path} has no valid pixel (all 0)")
+    med, (lo, hi) = float(np.median(valid)), DEPTH_RANGE_M
+    if not lo <= med <= hi:
+        raise ValueError(f"depth image {path}: median depth {med:.4g} m is outside {lo}–{hi} m; a 16-bit PNG "
+                         "holds depth_scale units per metre (camera JSON, default 1000 = millimetres), a "
+                         "float image or .npy holds metres")
 
 
 @dataclass
@@ -340,18 +366,32 @@ def _read_camera_json(path: str | os.PathLike) -> Camera:
 
 
 def _read_depth(path: Path, depth_scale: float) -> np.ndarray:
-    """Depth in metres from a 16-bit PNG (value / depth_scale) or a float ``.npy`` (metres)."""
+    """Depth in metres from a 16-bit PNG (value / depth_scale), a float image such as a 32-bit TIFF
+    (metres) or a float ``.npy`` (metres); ValueError for a file that is none of these or whose depths are
+    implausible in those units (`_check_depth_units`)."""
     if path.suffix == ".npy":
-        depth = np.load(path).astype(np.float32)
+        try:
+            raw = np.load(path, allow_pickle=False)
+        except (ValueError, OSError, EOFError) as e:
+            raise ValueError(f"depth file {path} is not a readable .npy array ({type(e).__name__})") from None
+        if not np.issubdtype(raw.dtype, np.number) or raw.dtype == np.bool_:
+            raise ValueError(f"depth file {path} holds {raw.dtype}, not numbers")
+        depth = raw.astype(np.float32)
     else:
-        img = Image.open(path)
-        raw = np.asarray(img)
+        raw = np.asarray(_open_image(path, "depth image"))
         if raw.ndim != 2:
             raise ValueError(f"depth image {path} must be single-channel, got shape {raw.shape}")
         if raw.dtype == np.uint8:
             raise ValueError(f"depth image {path} is 8-bit; expected 16-bit millimetres")
-        depth = raw.astype(np.float32) / np.float32(depth_scale)
-    _check_depth(depth)
+        if np.issubdtype(raw.dtype, np.floating):
+            depth = raw.astype(np.float32)  # a float image holds metres
+        else:
+            depth = raw.astype(np.float32) / np.float32(depth_scale)
+    try:
+        _check_depth(depth)
+    except ValueError as e:
+        raise ValueError(f"depth file {path}: {e}") from None
+    _check_depth_units(depth, path)
     return depth
 
 
@@ -371,7 +411,7 @@ def load_rgbd(
     """
     rgb_p, depth_p = _require_file(rgb_path), _require_file(depth_path)
     camera = _read_camera_json(camera_json_path)
-    rgb = np.asarray(Image.open(rgb_p).convert("RGB"))
+    rgb = np.asarray(_open_image(rgb_p, "RGB image").convert("RGB"))
     depth = _read_depth(depth_p, camera.depth_scale)
     if rgb.shape[:2] != depth.shape:
         raise ValueError(
@@ -380,7 +420,7 @@ def load_rgbd(
         )
     labels = None
     if labels_path is not None:
-        labels = np.asarray(Image.open(_require_file(labels_path))).astype(np.int32)
+        labels = np.asarray(_open_image(_require_file(labels_path), "label image")).astype(np.int32)
     return RGBDFrame(rgb=rgb, depth=depth, valid=depth > 0, camera=camera, labels=labels, name=name)
 
 
@@ -490,94 +530,3 @@ def cache_dir() -> Path:
     """Cache for generated training sets: env ``CSGLAB_CACHE`` or ``~/.cache/csglab``."""
     env = os.environ.get("CSGLAB_CACHE")
     return Path(env) if env else Path.home() / ".cache" / "csglab"
-
-
-# --------------------------------------------------------------------------- NYU Depth v2 .mat
-
-#: Sizes of the standard NYU Depth v2 labelled split (Silberman et al. 2012, ``splits.mat``).
-NYU_N_TRAIN, NYU_N_TEST = 795, 654
-
-
-def _h5_string(f: Any, ref: Any) -> str:
-    arr = np.asarray(f[ref]).ravel()
-    return "".join(chr(int(c)) for c in arr)
-
-
-def load_nyu_mat(
-    path: str | os.PathLike,
-    index: int,
-    *,
-    raw_depth: bool = False,
-    camera: Camera = NYU_CAMERA,
-) -> RGBDFrame:
-    """Frame ``index`` (0-based) of the official ``nyu_depth_v2_labeled.mat`` (HDF5 / v7.3).
-
-    MATLAB stores arrays column-major, so h5py sees ``images`` as (N, 3, W, H) and
-    ``depths`` as (N, W, H); we transpose to (H, W). ``depths`` are the inpainted maps;
-    ``raw_depth=True`` reads ``rawDepths`` (with holes) instead. Instance ids enumerate
-    the (class label, instance) pairs; ``classes`` maps them to NYU class names.
-    """
-    import h5py
-
-    p = _require_file(path)
-    with h5py.File(p, "r") as f:
-        for key in ("images", "depths"):
-            if key not in f:
-                raise ValueError(f"{p} is not an NYU Depth v2 labelled file (no {key!r} dataset)")
-        n = f["images"].shape[0]
-        if not 0 <= index < n:
-            raise ValueError(f"NYU index {index} out of range 0..{n - 1}")
-        rgb = np.asarray(f["images"][index]).transpose(2, 1, 0)
-        dkey = "rawDepths" if raw_depth else "depths"
-        if dkey not in f:
-            raise ValueError(f"{p} has no {dkey!r} dataset")
-        depth = np.asarray(f[dkey][index], dtype=np.float32).T
-        labels = classes = None
-        if "labels" in f:
-            cls = np.asarray(f["labels"][index]).T.astype(np.int64)
-            inst = (
-                np.asarray(f["instances"][index]).T.astype(np.int64)
-                if "instances" in f
-                else np.zeros_like(cls)
-            )
-            names = [_h5_string(f, r) for r in np.asarray(f["names"]).ravel()] if "names" in f else []
-            key = cls * 65536 + inst
-            uniq, inv = np.unique(key, return_inverse=True)
-            ids = np.arange(len(uniq), dtype=np.int32) + (0 if uniq[0] == 0 else 1)
-            labels = ids[inv.reshape(cls.shape)]
-            classes = {}
-            for i, k in zip(ids, uniq, strict=True):
-                c = int(k // 65536)
-                if c > 0:
-                    classes[int(i)] = names[c - 1] if c - 1 < len(names) else f"class_{c}"
-    camera.check_image(*depth.shape, what="NYU depth map")
-    return RGBDFrame(
-        rgb=rgb,
-        depth=depth,
-        valid=depth > 0,
-        camera=camera,
-        labels=labels,
-        classes=classes,
-        name=f"nyu_{index:04d}",
-    )
-
-
-def nyu_split(split: str, splits_mat_path: str | os.PathLike) -> np.ndarray:
-    """0-based frame indices of the standard 795 / 654 ``"train"`` / ``"test"`` split.
-
-    ``splits_mat_path`` is the official ``splits.mat`` (MATLAB v5, 1-based ``trainNdxs`` /
-    ``testNdxs``) distributed with NYU Depth v2.
-    """
-    from scipy.io import loadmat
-
-    if split not in ("train", "test"):
-        raise ValueError(f"split must be 'train' or 'test', got {split!r}")
-    m = loadmat(_require_file(splits_mat_path))
-    key = "trainNdxs" if split == "train" else "testNdxs"
-    if key not in m:
-        raise ValueError(f"{splits_mat_path} has no {key!r} (not an NYU splits.mat)")
-    idx = np.asarray(m[key]).ravel().astype(np.int64) - 1
-    expected = NYU_N_TRAIN if split == "train" else NYU_N_TEST
-    if len(idx) != expected:
-        raise ValueError(f"{key} has {len(idx)} indices, the standard split has {expected}")
-    return idx

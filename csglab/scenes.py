@@ -21,8 +21,9 @@ from torch import Tensor
 
 from csglab.atomic import atomic_path
 from csglab.augment import Crop, ScenePool, augment_frame, random_crop, scene_pool, view_samples
-from csglab.data import Camera, RGBDFrame, cache_dir, load_frame_dir, load_nyu_mat, nyu_split
+from csglab.data import Camera, RGBDFrame, cache_dir, load_frame_dir
 from csglab.net import prepare_input
+from csglab.nyu import load_nyu_mat, nyu_split
 from csglab.sampling import Samples
 
 __all__ = ["SceneSet", "load_scene_set"]

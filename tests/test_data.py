@@ -10,7 +10,7 @@ import pytest
 from PIL import Image
 from scipy.io import savemat
 
-from csglab import data
+from csglab import data, nyu
 from csglab.data import NYU_CAMERA, Camera, MissingFileError, RGBDFrame
 
 REAL = data.real_rgbd_dir()
@@ -281,29 +281,29 @@ def _fake_nyu(path, n=3, h=12, w=16):
 def test_load_nyu_mat_layout(tmp_path):
     depths = _fake_nyu(tmp_path / "nyu.mat")
     cam = NYU_CAMERA.scaled(12, 16)
-    f = data.load_nyu_mat(tmp_path / "nyu.mat", 1, camera=cam)
+    f = nyu.load_nyu_mat(tmp_path / "nyu.mat", 1, camera=cam)
     assert f.rgb.shape == (12, 16, 3) and f.depth.shape == (12, 16)
     np.testing.assert_allclose(f.depth, depths[1].T)
     assert f.valid.all()
     # two chair instances, unlabelled pixels 0
     assert set(np.unique(f.labels)) == {0, 1, 2} and (f.labels[:6] == 0).all()
     assert f.classes == {1: "chair", 2: "chair"}
-    raw = data.load_nyu_mat(tmp_path / "nyu.mat", 1, camera=cam, raw_depth=True)
+    raw = nyu.load_nyu_mat(tmp_path / "nyu.mat", 1, camera=cam, raw_depth=True)
     assert not raw.valid[:, :4].any()
     with pytest.raises(ValueError, match="out of range"):
-        data.load_nyu_mat(tmp_path / "nyu.mat", 3, camera=cam)
+        nyu.load_nyu_mat(tmp_path / "nyu.mat", 3, camera=cam)
     with pytest.raises(ValueError, match="intrinsics do not fit"):
-        data.load_nyu_mat(tmp_path / "nyu.mat", 0)
+        nyu.load_nyu_mat(tmp_path / "nyu.mat", 0)
 
 
 def test_nyu_split(tmp_path):
     perm = np.random.default_rng(0).permutation(1449) + 1
     savemat(tmp_path / "splits.mat", {"trainNdxs": perm[:795, None], "testNdxs": perm[795:, None]})
-    tr, te = data.nyu_split("train", tmp_path / "splits.mat"), data.nyu_split("test", tmp_path / "splits.mat")
+    tr, te = nyu.nyu_split("train", tmp_path / "splits.mat"), nyu.nyu_split("test", tmp_path / "splits.mat")
     assert len(tr) == 795 and len(te) == 654 and len(np.intersect1d(tr, te)) == 0
     assert tr.min() >= 0 and max(tr.max(), te.max()) == 1448
     with pytest.raises(ValueError, match="split must be"):
-        data.nyu_split("val", tmp_path / "splits.mat")
+        nyu.nyu_split("val", tmp_path / "splits.mat")
 
 
 def test_parse_size_height_first():
@@ -314,3 +314,48 @@ def test_parse_size_height_first():
         parse_size("240by320")
     with pytest.raises(ValueError, match="positive"):
         parse_size("0x320")
+
+
+def _truncate(path):
+    data = path.read_bytes()
+    path.write_bytes(data[:len(data) // 2])
+
+
+def _not_an_image(path):
+    path.write_bytes(b"this is no image at all")
+
+
+def _float_mm(path):  # a float32 TIFF in millimetres (a float image is read as metres: 1500 m)
+    Image.fromarray(np.full((24, 32), 1500.0, np.float32)).save(path.with_suffix(".tif"))
+
+
+@pytest.mark.parametrize("which, damage, message", [
+    ("rgb", _truncate, "RGB image .*rgb.png is not an image that can be read"),
+    ("rgb", _not_an_image, "RGB image .*rgb.png is not an image that can be read"),
+    ("depth", _truncate, "depth image .*depth.png is not an image that can be read"),
+    ("depth", _not_an_image, "depth image .*depth.png is not an image that can be read"),
+])
+def test_load_rgbd_corrupt_images_name_the_file(tmp_path, which, damage, message):
+    paths = _write_rgbd(tmp_path)
+    damage(paths[0] if which == "rgb" else paths[1])
+    with pytest.raises(ValueError, match=message) as e:
+        data.load_rgbd(*paths)
+    assert "\n" not in str(e.value)
+
+
+def test_load_rgbd_depth_units_and_float_images(tmp_path):
+    rgb, depth, cam = _write_rgbd(tmp_path)
+    Image.fromarray(np.full((24, 32), 1.5, np.float32)).save(tmp_path / "metres.tif")  # float TIFF: metres
+    f = data.load_rgbd(rgb, tmp_path / "metres.tif", cam)
+    assert f.depth.max() == pytest.approx(1.5)
+    _float_mm(tmp_path / "mm")
+    with pytest.raises(ValueError, match="median depth 1500 m is outside"):
+        data.load_rgbd(rgb, tmp_path / "mm.tif", cam)
+    np.save(tmp_path / "mm.npy", np.full((24, 32), 1500.0, np.float32))  # .npy in millimetres
+    with pytest.raises(ValueError, match="median depth 1500 m"):
+        data.load_rgbd(rgb, tmp_path / "mm.npy", cam)
+    np.save(tmp_path / "zero.npy", np.zeros((24, 32), np.float32))
+    with pytest.raises(ValueError, match="no valid pixel"):
+        data.load_rgbd(rgb, tmp_path / "zero.npy", cam)
+    with pytest.raises(ValueError, match="is a folder, not a file"):
+        data.load_rgbd(tmp_path, depth, cam)
