@@ -67,6 +67,17 @@ def _size(text: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
+def _device(text: str) -> str:
+    """``--device``: a torch device this machine has (`csglab.net.pick_device`), checked before any work."""
+    from csglab.net import pick_device
+
+    try:
+        pick_device(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return text
+
+
 def _positive(text: str) -> int:
     try:
         v = int(text)
@@ -115,7 +126,8 @@ def _add_run_args(p: argparse.ArgumentParser, g, files: str) -> None:
     g.add_argument("--seed", metavar="SEED", type=int, default=0, help="seed of the start and the sampling")
     g.add_argument("--n-free", metavar="N", type=_positive, default=1_000_000,
                    help="free-space samples drawn in the bounding box (default 1000000, the paper's)")
-    g.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda (default cpu)")
+    g.add_argument("--device", default="cpu", type=_device,
+                   help="torch device, e.g. cpu or cuda (default cpu)")
     o = p.add_argument_group("output")
     o.add_argument("--out", metavar="DIR", type=Path, required=True,
                    help=f"output folder (created if missing; its {files} files are replaced)")
@@ -408,7 +420,7 @@ def _add_train_zoo_parser(sub: Any) -> None:
                    help="training image size, height first (default 120x160)")
     p.add_argument("--batch", metavar="B", type=_positive, default=32, help="images per step (default 32)")
     p.add_argument("--seed", metavar="SEED", type=int, default=0)
-    p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when present)")
+    p.add_argument("--device", default=None, type=_device, help="cpu or cuda (default: cuda when present)")
     p.add_argument("--threads", metavar="N", type=_positive, default=None, help="CPU threads for torch")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=run_train_zoo)
@@ -523,7 +535,7 @@ def add_train_arguments(parser: Any) -> None:
     p.add_argument("--template-steps", type=int, default=TrainConfig.template_steps,
                    help="descent steps of the template the untrained network predicts (0: a random spread)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when present)")
+    p.add_argument("--device", default=None, type=_device, help="cpu or cuda (default: cuda when present)")
     p.add_argument("--threads", type=int, default=None,
                    help="CPU threads for torch (default: torch's; 1 is much faster on a busy shared machine)")
     p.add_argument("--out", required=True, help="output folder (checkpoint.pt, train.json)")

@@ -277,10 +277,20 @@ def load_checkpoint(path: str | os.PathLike, k_total: int | None = None, k_neg: 
 
 
 def pick_device(device: str | torch.device | None = None) -> torch.device:
-    """CUDA when present (else CPU), or the given device."""
-    if device is not None:
-        return torch.device(device)
-    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    """CUDA when present (else CPU), or the given device: ValueError for a name torch does not know or a
+    CUDA device on a machine without one (or with fewer GPUs)."""
+    if device is None:
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError):
+        raise ValueError(f"device {device!r} is not a torch device (cpu, cuda, cuda:1, …)") from None
+    gpus = torch.cuda.device_count() if torch.cuda.is_available() else 0
+    if dev.type == "cuda" and (dev.index or 0) >= gpus:
+        raise ValueError(f"device {device!r}: no such CUDA GPU here (torch sees {gpus}); use --device cpu")
+    if dev.type not in ("cpu", "cuda"):
+        raise ValueError(f"device {device!r}: csglab runs on cpu or cuda")
+    return dev
 
 
 def load_model(checkpoint: str | os.PathLike, k_total: int | None = None, k_neg: int | None = None,

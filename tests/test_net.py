@@ -13,6 +13,7 @@ from csglab.net import (
     INVALID_DEPTH,
     PrimitiveNet,
     load_checkpoint,
+    pick_device,
     prepare_input,
     save_checkpoint,
 )
@@ -144,3 +145,14 @@ def test_checkpoint_bad_input(tmp_path, net: PrimitiveNet) -> None:
     torch.save({"weights": 1}, tmp_path / "other.pt")
     with pytest.raises(ValueError, match="not a csglab checkpoint"):
         load_checkpoint(tmp_path / "other.pt")
+
+
+BAD_DEVICES = [("gpu3", "is not a torch device"), ("meta", "runs on cpu or cuda")] + (
+    [] if torch.cuda.is_available() else [("cuda", "no such CUDA GPU"), ("cuda:1", "no such CUDA GPU")])
+
+
+@pytest.mark.parametrize("device, message", BAD_DEVICES)
+def test_pick_device_refuses_what_this_machine_lacks(device, message):
+    with pytest.raises(ValueError, match=message):
+        pick_device(device)
+    assert pick_device("cpu").type == "cpu"
