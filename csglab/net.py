@@ -220,6 +220,10 @@ def save_checkpoint(path: str | os.PathLike, model: PrimitiveNet, config: dict[s
     path = Path(path)
     if path.exists() and not force:
         raise ValueError(f"checkpoint {path} already exists; pass force=True (CLI: --force) to overwrite")
+    bad = [k for k, v in model.state_dict().items() if v.is_floating_point() and not torch.isfinite(v).all()]
+    if bad:
+        raise ValueError(f"not saving {path}: the weights are no longer finite ({bad[0]}, and {len(bad) - 1} "
+                         "more); lower the learning rate")
     path.parent.mkdir(parents=True, exist_ok=True)
     payload = {
         "format": CHECKPOINT_FORMAT, "format_version": CHECKPOINT_VERSION,

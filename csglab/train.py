@@ -160,8 +160,8 @@ class TrainConfig:
             raise ValueError(f"template_steps must be an integer ≥ 0, got {self.template_steps!r}")
         if not isinstance(self.val_scenes, int) or self.val_scenes < 0:
             raise ValueError(f"val_scenes must be an integer ≥ 0, got {self.val_scenes!r}")
-        if not self.lr > 0:
-            raise ValueError(f"lr must be > 0, got {self.lr}")
+        if not (isinstance(self.lr, (int, float)) and np.isfinite(self.lr) and self.lr > 0):
+            raise ValueError(f"lr must be a finite number > 0, got {self.lr}")
         if self.minutes is not None and not self.minutes > 0:
             raise ValueError(f"minutes must be > 0, got {self.minutes}")
 

@@ -278,3 +278,20 @@ def test_ddp_step_equals_single_process_step(tmp_path, cache) -> None:
     assert dl["grad"] > 100 * d["grad"] and dl["bn_stats"] > 100 * d["bn_stats"] and dl["weights"] > cfg.lr
     assert resumed["step"] == fresh["step"] == 3
     assert all(torch.equal(v, fresh["state_dict"][k]) for k, v in resumed["state_dict"].items())
+
+
+@pytest.mark.parametrize("lr", [float("inf"), float("nan"), -1e-3, 0.0])
+def test_config_refuses_a_learning_rate_that_is_not_finite_and_positive(lr) -> None:
+    with pytest.raises(ValueError, match="lr must be a finite number > 0"):
+        TrainConfig(lr=lr)
+
+
+def test_non_finite_weights_are_never_saved(tmp_path) -> None:
+    from csglab.net import PrimitiveNet, save_checkpoint
+
+    model = PrimitiveNet(4, 1)
+    with torch.no_grad():
+        model.head.weight[0, 0] = float("nan")
+    with pytest.raises(ValueError, match="no longer finite"):
+        save_checkpoint(tmp_path / "c.pt", model)
+    assert not list(tmp_path.iterdir())
