@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -77,19 +78,24 @@ def _angles_from_normals(n: Tensor) -> tuple[Tensor, Tensor]:
     return theta, phi
 
 
+def _is_int(v: object) -> bool:
+    """An integer count: Python's or NumPy's, never a bool."""
+    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+
 def _check_counts(k_total: int, k_neg: int, faces: int, mode: str) -> None:
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-    if not isinstance(k_total, int) or k_total < 1:
+    if not _is_int(k_total) or k_total < 1:
         raise ValueError(f"k_total must be a positive integer, got {k_total!r}")
-    if not isinstance(k_neg, int) or k_neg < 0:
+    if not _is_int(k_neg) or k_neg < 0:
         raise ValueError(f"k_neg must be a non-negative integer, got {k_neg!r}")
     if k_neg >= k_total:
         raise ValueError(
             f"k_neg ({k_neg}) must be smaller than k_total ({k_total}): at least one primitive "
             "must be positive"
         )
-    if not isinstance(faces, int) or faces < 4:
+    if not _is_int(faces) or faces < 4:
         raise ValueError(f"faces must be an integer ≥ 4 (a bounded polytope), got {faces!r}")
     if mode == PARALLELEPIPED and faces != 6:
         raise ValueError(f"parallelepiped mode has exactly 6 faces, got faces={faces}")
@@ -151,6 +157,11 @@ class Primitives:
             if tuple(t.shape) != want:
                 raise ValueError(f"{name} must have shape {want} to match center, got {tuple(t.shape)}")
         _check_counts(k, self.k_neg, f, self.mode)
+        dtypes = {t.dtype for t in (self.center, self.normals, self.offsets, self.sharpness)}
+        devices = {t.device for t in (self.center, self.normals, self.offsets, self.sharpness)}
+        if len(dtypes) > 1 or len(devices) > 1:
+            raise ValueError(f"center, normals, offsets and sharpness must share one dtype and device, got "
+                             f"{sorted(map(str, dtypes))} on {sorted(map(str, devices))}")
         with torch.no_grad():
             if bool((self.offsets >= 0).any()):
                 raise ValueError("offsets must be < 0 (the centre must lie inside every face)")
@@ -495,5 +506,14 @@ def smooth_max(h: Tensor, sharpness: Tensor) -> Tensor:
 
 def indicator(phi: Tensor, sigma: float = SIGMA) -> Tensor:
     """C = sigmoid(−σ·Φ): ≈ 1 inside, ≈ 0 outside, 0.5 on the surface Φ = 0 (its argument clamped to
-    ±80 like `lse`'s, which keeps exp out of the slow denormals and changes C by < 2e−35)."""
+    ±80 like `lse`'s, which keeps exp out of the slow denormals and changes C by < 2e−35). ``sigma`` must
+    be a finite number > 0 (σ ≤ 0 would flip or erase inside and outside)."""
+    if isinstance(sigma, Tensor):
+        if sigma.numel() != 1:
+            raise ValueError(f"sigma must be one number, got a tensor of shape {tuple(sigma.shape)}")
+        value = float(sigma)
+    else:
+        value = sigma
+    if not (isinstance(value, (int, float, np.number)) and np.isfinite(value) and value > 0):
+        raise ValueError(f"sigma (the indicator's slope σ) must be a finite number > 0, got {sigma!r}")
     return torch.sigmoid((-sigma * phi).clamp(EXP_FLOOR, -EXP_FLOOR))

@@ -56,3 +56,25 @@ def test_fit_writes_the_four_files(tmp_path):
     assert norm.scale > 0
     assert (out / "mesh.glb").stat().st_size > 0 and (out / "render.png").read_bytes()[:4] == b"\x89PNG"
     assert not list(out.glob(".*tmp"))
+
+
+def test_ctrl_c_is_one_line_and_exit_status_130(monkeypatch, capsys):
+    import csglab.cli as cli
+
+    def interrupted(_args):
+        raise KeyboardInterrupt
+
+    real = cli.build_parser
+
+    def parser_with_interrupted_run():
+        p = real()
+        p.set_defaults(run=interrupted)
+        for action in p._subparsers._group_actions:
+            for sub in action.choices.values():
+                sub.set_defaults(run=interrupted)
+        return p
+
+    monkeypatch.setattr(cli, "build_parser", parser_with_interrupted_run)
+    argv = ["fit", "--sample", "room_000", "--k-total", "4", "--k-neg", "1", "--out", "unused"]
+    assert cli.main(argv) == 130
+    assert capsys.readouterr().err.strip() == "csglab fit: interrupted"

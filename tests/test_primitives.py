@@ -200,3 +200,27 @@ def test_bad_flat_and_points():
         Primitives.cuboid([0, 0, 0], [1, -1, 1])
     with pytest.raises(ValueError, match="orthonormal"):
         Primitives.cuboid([0, 0, 0], [1, 1, 1], rotation=2 * torch.eye(3))
+
+
+@pytest.mark.parametrize("sigma", [float("nan"), float("inf"), -75.0, 0.0])
+def test_indicator_refuses_a_slope_that_is_not_finite_and_positive(sigma):
+    from csglab import csg
+
+    p = Primitives.cuboid([0, 0, 0], [1, 1, 1])
+    with pytest.raises(ValueError, match="sigma"):
+        csg.occupancy(p, torch.zeros(1, 3), sigma=sigma)
+
+
+def test_counts_accept_numpy_integers_and_refuse_bools():
+    import numpy as np
+
+    p = Primitives.random(np.int64(4), np.int64(1), seed=0)
+    assert (p.k_total, p.k_neg) == (4, 1)
+    with pytest.raises(ValueError, match="k_neg"):
+        Primitives.random(4, True, seed=0)
+
+
+def test_mixed_dtypes_are_refused_by_the_constructor():
+    p = Primitives.cuboid([0, 0, 0], [1, 1, 1])
+    with pytest.raises(ValueError, match="share one dtype"):
+        p._replace(center=p.center.double())
