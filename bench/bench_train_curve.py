@@ -177,6 +177,9 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--batch", type=int, default=16)
     t.add_argument("--minutes", type=float, default=None)
     t.add_argument("--threads", type=int, default=None)
+    t.add_argument("--configs", default="paper", help="the heads: 'paper' (the 18) or K:N items")
+    t.add_argument("--device", default=None, help="cpu or cuda (default: cuda when present)")
+    t.add_argument("--size", default="120x160", help="training size HxW")
     s = sub.add_parser("score", help="score snapshots and random starts, appending rows to --rows")
     s.add_argument("--runs", default="", help="name=DIR pairs, comma-separated")
     s.add_argument("--snapshots", default="last", help="training steps of the snapshots to score, or 'last'")
@@ -195,9 +198,13 @@ def main(argv: list[str] | None = None) -> int:
     sub.add_parser("small", help="the whole study at a small budget into a temporary folder")
     a = ap.parse_args(argv)
     if a.stage == "train":
-        base = TrainConfig(scenes=a.scenes, batch=a.batch, val_scenes=0, checkpoint_every=100)
-        r = train_shared(a.out, base=base, reading=a.reading, steps=a.steps, minutes=a.minutes,
-                         snapshots=[int(v) for v in a.snapshots.split(",")], threads=a.threads)
+        from csglab.data import parse_size
+
+        base = TrainConfig(scenes=a.scenes, batch=a.batch, size=parse_size(a.size), val_scenes=0,
+                           checkpoint_every=100)
+        r = train_shared(a.out, parse_configs(a.configs), base=base, reading=a.reading, steps=a.steps,
+                         minutes=a.minutes, snapshots=[int(v) for v in a.snapshots.split(",")],
+                         threads=a.threads, device=a.device)
         rate = r.steps_done * a.batch / max(r.seconds, 1e-9)
         print(json.dumps({"stage": "train", "reading": a.reading, "steps": r.steps_done,
                           "seconds": round(r.seconds, 1), "images_per_second": round(rate, 2)}))
