@@ -44,6 +44,7 @@ __all__ = [
     "load_frame_dir",
     "real_rgbd_dir",
     "load_real_frame",
+    "REAL_SAMPLES",
     "cache_dir",
     "parse_size",
 ]
@@ -518,12 +519,20 @@ def real_rgbd_dir() -> Path | None:
     return p if p.is_dir() else None
 
 
+REAL_SAMPLES = ("nyu_test_0000", "tum_fr2_desk")
+"""The real frames shipped in ``data_samples/`` (NYU Depth v2, Silberman et al. 2012; TUM RGB-D fr2/desk, Sturm
+et al. 2012, CC BY 4.0: data_samples/README.md), so a fresh clone has real Kinect depth too."""
+
+
 def load_real_frame(name: str = "nyu_test_0000") -> RGBDFrame | None:
-    """The real NYU frame from :func:`real_rgbd_dir` at 640x480, or None when absent."""
+    """A real frame at 640x480 from :func:`real_rgbd_dir`, else the copy shipped in ``data_samples/``
+    (`REAL_SAMPLES`); None when neither has it."""
     root = real_rgbd_dir()
-    if root is None or not (root / name).is_dir():
-        return None
-    return load_frame_dir(root / name)
+    if root is not None and (root / name).is_dir():
+        return load_frame_dir(root / name)
+    if name in REAL_SAMPLES and (samples_dir() / name).is_dir():
+        return load_frame_dir(samples_dir() / name)
+    return None
 
 
 def cache_dir() -> Path:

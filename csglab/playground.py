@@ -285,7 +285,7 @@ class Playground:
     cache: OrderedDict = field(default_factory=OrderedDict, repr=False)
 
     def __post_init__(self) -> None:
-        for name in list_samples():
+        for name in list_samples():  # the real frames it ships too; the shared folder's are "<name> (real)"
             self._loaders[name] = (lambda n=name: load_sample(n))
         root = real_rgbd_dir() if self.include_real else None
         if root is not None:

@@ -13,9 +13,9 @@ from scipy.io import savemat
 from csglab import data, nyu
 from csglab.data import NYU_CAMERA, Camera, MissingFileError, RGBDFrame
 
-REAL = data.real_rgbd_dir()
+REAL = data.real_rgbd_dir() or data.samples_dir()  # the shared frames, or the two data_samples ships
 needs_real = pytest.mark.skipif(
-    REAL is None or not (REAL / "nyu_test_0000").is_dir(), reason="shared real RGB-D frame absent"
+    not (REAL / "nyu_test_0000").is_dir(), reason="real RGB-D frame absent"
 )
 
 
@@ -232,7 +232,12 @@ def test_cache_dir_env(monkeypatch, tmp_path):
 
 def test_real_rgbd_dir_env(monkeypatch, tmp_path):
     monkeypatch.setenv("CSGLAB_REAL_RGBD", str(tmp_path / "absent"))
-    assert data.real_rgbd_dir() is None and data.load_real_frame() is None
+    assert data.real_rgbd_dir() is None
+    for name in data.REAL_SAMPLES:  # without the shared folder, the copies data_samples ships
+        f = data.load_real_frame(name)
+        assert f.name == name and (f.width, f.height) == (640, 480) and f.labels is None
+        assert data.load_sample(name).depth.shape == f.depth.shape
+    assert data.load_real_frame("nyu_dining_1") is None
     monkeypatch.setenv("CSGLAB_REAL_RGBD", str(tmp_path))
     assert data.real_rgbd_dir() == tmp_path
 

@@ -98,7 +98,7 @@ def test_cube_minus_cube_is_exact():
 
 def test_data_samples_listed_small_and_loadable():
     names = data.list_samples()
-    assert names == sorted(synth.data_sample_names()) and len(names) == 28
+    assert names == sorted(synth.data_sample_names() + list(data.REAL_SAMPLES)) and len(names) == 30
     size = sum(p.stat().st_size for p in data.samples_dir().rglob("*") if p.is_file())
     assert size < 15e6
     f = data.load_sample("donut")
