@@ -520,8 +520,8 @@ def real_rgbd_dir() -> Path | None:
 
 
 REAL_SAMPLES = ("nyu_test_0000", "tum_fr2_desk")
-"""The real frames shipped in ``data_samples/`` (NYU Depth v2, Silberman et al. 2012; TUM RGB-D fr2/desk, Sturm
-et al. 2012, CC BY 4.0: data_samples/README.md), so a fresh clone has real Kinect depth too."""
+"""The real frames shipped in ``data_samples/`` (NYU Depth v2, Silberman et al. 2012; TUM RGB-D fr2/desk,
+Sturm et al. 2012, CC BY 4.0: data_samples/README.md), so a fresh clone has real Kinect depth too."""
 
 
 def load_real_frame(name: str = "nyu_test_0000") -> RGBDFrame | None:
