@@ -147,12 +147,13 @@ def score(runs: dict[str, Path], steps_wanted: list[str], configs: list[Config],
 
 
 def report(rows: list[dict], runs: dict[str, Path]) -> dict:
-    """The study's JSON: every row, each run's provenance (its last snapshot) and the summary."""
+    """The study's JSON: each run's provenance (its last snapshot) and the summary (the rows stay in their
+    JSON-lines file)."""
     prov = {name: load_zoo(snapshots(d)[max(snapshots(d))]).provenance for name, d in runs.items()}
     return {"bench": "train_curve", "paper_images": PAPER_IMAGES,
             "runs": {k: str(v) for k, v in runs.items()},
             "frames": sorted({r["frame"] for r in rows}), "seeds": sorted({r["seed"] for r in rows}),
-            "provenance": prov, "rows": rows, "summary": summarise_curve(rows, max(RANDOM_STEPS))}
+            "n_rows": len(rows), "provenance": prov, "summary": summarise_curve(rows, max(RANDOM_STEPS))}
 
 
 def _parse_runs(text: str) -> dict[str, Path]:
