@@ -118,7 +118,9 @@ def trend_table(result: dict[str, Any]):
                      "net+100 change per 10x images": fit["net+100"]["slope_per_decade"],
                      "images for net+100 = random+1000": np.nan if cross is None else cross,
                      "× paper's 1.92 M": np.nan if cross is None else cross / PAPER_IMAGES})
-    return pd.DataFrame(rows).set_index(["reading", "config"])
+    columns = ["reading", "config", "snapshots", "images", "raw (last)", "net+100 (last)", "random+1000",
+               "net+100 change per 10x images", "images for net+100 = random+1000", "× paper's 1.92 M"]
+    return pd.DataFrame(rows, columns=columns).set_index(["reading", "config"])
 
 
 def summarise_curve(rows: list[dict[str, Any]], random_steps: int = 1000) -> dict[str, Any]:
