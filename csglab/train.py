@@ -458,6 +458,16 @@ def _zoo_plan(folder: Path, config: TrainConfig) -> tuple[dict[str, Any] | None,
     return None, resume, config
 
 
+def _previous_models(path: Path) -> dict[str, Any]:
+    """The models an earlier run's ``zoo.json`` lists (kept, so the index lists every configuration the folder
+    holds, not only this run's); {} when there is none or it is not a zoo index."""
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    return dict(old["models"]) if isinstance(old, dict) and isinstance(old.get("models"), dict) else {}
+
+
 def _zoo_folder(root: Path) -> None:
     """Create the zoo folder ``root`` (ValueError when it is a file)."""
     if root.exists() and not root.is_dir():
@@ -503,7 +513,7 @@ def train_zoo(out_dir: str | os.PathLike, configs: Sequence[Config] | None = Non
         if rank == 0:
             write_bytes(path, (json.dumps(payload, indent=2) + "\n").encode())
 
-    index: dict[str, Any] = {"format": "csglab.zoo/1", "models": {}}
+    index: dict[str, Any] = {"format": "csglab.zoo/1", "models": _previous_models(root / ZOO_INDEX)}
     scenes = val = None
     bar = tqdm(total=len(zoo), desc="zoo", disable=not progress or rank != 0)
     try:

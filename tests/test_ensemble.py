@@ -292,6 +292,8 @@ def test_train_zoo_skips_done_resumes_interrupted_and_feeds_ensemble(tmp_path, f
     assert {k: (v["status"], v["steps"]) for k, v in index["models"].items()} == {
         "12:0": ("done before", 2), "12:4": ("resumed", 3)}
     assert json.loads((tmp_path / "zoo.json").read_text()) == json.loads(json.dumps(index))
+    again = train_zoo(tmp_path, zoo[1:], steps=3, base=base, progress=False)  # zoo.json still lists both
+    assert set(again["models"]) == {"12:0", "12:4"} and again["models"]["12:4"]["status"] == "done before"
     r = ensemble(frames[0], zoo + (Config(24, 0),), zoo_dir=tmp_path, steps=2, n_free=2000)
     assert list(r.table.start) == ["network", "network", "random"]
     with pytest.raises(ValueError, match="not both"):
