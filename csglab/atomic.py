@@ -45,3 +45,67 @@ def write_bytes(path: str | os.PathLike, data: bytes) -> Path:
         f.flush()
         os.fsync(f.fileno())
     return Path(path)
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths in one atomic step (Linux renameat2 RENAME_EXCHANGE); False where it is unavailable."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        fn = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    return fn(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0
+
+
+@contextmanager
+def atomic_folder(out: str | os.PathLike, replaces: tuple[str, ...] = ()) -> Iterator[Path]:
+    """A result folder written as one set: yield an empty staging folder beside ``out``; when the block
+    succeeds the staging folder takes ``out``'s place in one atomic exchange (Linux; two renames elsewhere),
+    keeping every file of ``out`` except those named in ``replaces`` (earlier results of any kind, which are
+    cleared so that nothing stale lies beside the new ones); when the block raises (or is interrupted)
+    ``out`` is untouched and the staging folder removed. While the block runs ``out`` is locked (a hidden
+    ``.NAME.lock`` file beside it, which stays): a second writer into the same folder gets ValueError naming
+    it. ``out`` is created only on success."""
+    import fcntl
+    import shutil
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    lock_path = out.parent / f".{out.name}.lock"
+    lock = open(lock_path, "a+")
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        lock.close()
+        raise ValueError(f"another csglab run is writing {out} right now; wait for it or choose another --out"
+                         ) from None
+    stage = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.staging-"))
+    os.chmod(stage, 0o777 & ~_umask())
+    try:
+        if out.is_dir():
+            for p in out.iterdir():  # the user's own files stay (hard links: nothing is copied or lost)
+                if p.name not in replaces:
+                    target = stage / p.name
+                    if p.is_dir() and not p.is_symlink():
+                        shutil.copytree(p, target, symlinks=True, copy_function=os.link)
+                    else:
+                        os.link(p, target, follow_symlinks=False)
+        yield stage
+        if not out.exists():
+            os.replace(stage, out)
+        elif _exchange(stage, out):
+            shutil.rmtree(stage)  # now the old folder
+        else:
+            old = out.parent / f".{out.name}.old-{os.getpid()}"
+            os.replace(out, old)
+            os.replace(stage, out)
+            shutil.rmtree(old)
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+    finally:
+        lock.close()  # the lock file stays: unlinking it would let a waiting writer lock a dead inode

@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from csglab.atomic import write_bytes
+from csglab.atomic import atomic_folder, write_bytes
 
 EXIT_USAGE = 2
 FIT_FORMAT = "csglab.fit/1"
@@ -263,7 +263,6 @@ def run_fit(args: argparse.Namespace) -> int:
     t_start = time.perf_counter()
     frame, source = _load_frame(args)
     out = _check_out(args, FIT_FILES)
-    out.mkdir(parents=True, exist_ok=True)
     device = torch.device(args.device)
     samples = make_samples(frame, n_free=args.n_free, seed=args.seed)
     args.steps = args.steps or (200 if args.checkpoint else 1000)
@@ -285,7 +284,9 @@ def run_fit(args: argparse.Namespace) -> int:
                    n_free=args.n_free, source=source)
     if args.checkpoint:
         metrics.update(start="network", checkpoint=str(args.checkpoint), unpolished=unpolished)
-    _write_fit(out, frame, prims.to("cpu"), norm, rendering, metrics, source, title, args.mesh_resolution)
+    with atomic_folder(out, RESULT_FILES) as stage:
+        _write_fit(stage, frame, prims.to("cpu"), norm, rendering, metrics, source, title,
+                   args.mesh_resolution)
     if not args.quiet:
         print(f"AbsRel {metrics['absrel']:.4f}, normals {metrics['normal_mean']:.1f}°, "
               f"{metrics['seconds']:.1f} s → {out}")
@@ -385,13 +386,13 @@ def run_ensemble(args: argparse.Namespace) -> int:
                    checkpoint=row.checkpoint, choices=choices, configs=format_configs(configs),
                    steps=args.steps, seed=args.seed, size=list(args.size), n_free=args.n_free, source=source,
                    zoo=None if args.zoo is None else str(args.zoo))
-    out.mkdir(parents=True, exist_ok=True)
-    write_bytes(out / "table.csv", res.table.to_csv(index_label="row").encode())
-    write_bytes(out / "table.json", _json_bytes({"format": "csglab.ensemble/1", "configs": metrics["configs"],
-                                                 "strategy": args.strategy, "models": table,
-                                                 "choices": choices}))
-    save_figure(fig, out / "zoo.png")
-    _write_fit(out, frame, prims, norm, res.renderings[i], metrics, source, title, args.mesh_resolution)
+    with atomic_folder(out, RESULT_FILES) as stage:
+        write_bytes(stage / "table.csv", res.table.to_csv(index_label="row").encode())
+        doc = {"format": "csglab.ensemble/1", "configs": metrics["configs"], "strategy": args.strategy,
+               "models": table, "choices": choices}
+        write_bytes(stage / "table.json", _json_bytes(doc))
+        save_figure(fig, stage / "zoo.png")
+        _write_fit(stage, frame, prims, norm, res.renderings[i], metrics, source, title, args.mesh_resolution)
     if not args.quiet:
         picks = ", ".join(f"{c['strategy']} → {c['config']} (AbsRel {c['absrel']:.4f}, {c['seconds']:.1f} s)"
                           for c in choices)
@@ -450,6 +451,8 @@ def run_train_zoo(args: argparse.Namespace) -> int:
 # ---- sweep -------------------------------------------------------------------------------------
 
 SWEEP_FILES = ("table.csv", "table.json", "labels.png", "interactions.png", "ratio.png")
+RESULT_FILES = tuple(dict.fromkeys((*ENSEMBLE_FILES, *SWEEP_FILES)))
+"""Every file a fit, ensemble or sweep writes: a new result clears the old ones (`atomic_folder`)."""
 
 
 def _add_sweep_parser(sub: Any) -> None:
@@ -497,11 +500,11 @@ def run_sweep(args: argparse.Namespace) -> int:
            "steps": args.steps, "seed": args.seed, "size": list(args.size), "n_free": args.n_free,
            "optimum": json.loads(faces.optimum(table).to_json(orient="records"))[0],
            "rows": json.loads(table.to_json(orient="records"))}
-    out.mkdir(parents=True, exist_ok=True)
-    write_bytes(out / "table.csv", table.to_csv(index=False).encode())
-    write_bytes(out / "table.json", _json_bytes(doc))
-    for name, fig in figs.items():
-        save_figure(fig, out / name)
+    with atomic_folder(out, RESULT_FILES) as stage:
+        write_bytes(stage / "table.csv", table.to_csv(index=False).encode())
+        write_bytes(stage / "table.json", _json_bytes(doc))
+        for name, fig in figs.items():
+            save_figure(fig, stage / name)
     if not args.quiet:
         print(f"{len(table)} fits; lowest AbsRel {best.absrel:.4f} at K−={int(best.k_neg_absrel)} "
               f"(K−/K_total {best.ratio_absrel:.2f}; paper 1/3) → {out}")
