@@ -107,13 +107,12 @@ def test_cli_fit_killed_mid_way_leaves_the_old_complete_result(tmp_path):
     assert main(_fit_argv(out, 5)) == 0
     before = {n: (out / n).read_bytes() for n in FIT_FILES}
     for delay in (0.5, 2.0, 4.0):
-        p = subprocess.Popen([sys.executable, "-m", "csglab", *_fit_argv(out, 400)], stdout=subprocess.DEVNULL,
-                             stderr=subprocess.DEVNULL)
+        p = subprocess.Popen([sys.executable, "-m", "csglab", *_fit_argv(out, 400)],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         time.sleep(delay)
         p.send_signal(signal.SIGKILL)
         p.wait()
         names = sorted(q.name for q in out.iterdir())
         assert names == sorted(FIT_FILES), names
         now = {n: (out / n).read_bytes() for n in FIT_FILES}
-        steps = {json.loads(b["metrics.json"])["steps"] for b in (now,)}
-        assert now == before or steps == {400}, "a mix of two results"
+        assert now == before or json.loads(now["metrics.json"])["steps"] == 400, "a mix of two results"
