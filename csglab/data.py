@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import numbers
 import os
 from dataclasses import dataclass, field, replace
@@ -201,8 +202,9 @@ class Camera:
             raise ValueError(f"{what} lacks {', '.join(missing)} (it needs fx, fy, cx, cy in pixels, "
                              "width and height; depth_scale is optional)")
         for k in ("fx", "fy", "cx", "cy", "width", "height", "depth_scale"):
-            if k in d and (isinstance(d[k], bool) or not isinstance(d[k], numbers.Real)):
-                raise ValueError(f"{what}'s {k} must be a number, got {d[k]!r}")
+            if k in d and (isinstance(d[k], bool) or not isinstance(d[k], numbers.Real)
+                           or not math.isfinite(d[k])):
+                raise ValueError(f"{what}'s {k} must be a finite number, got {d[k]!r}")
         return cls(
             fx=float(d["fx"]),
             fy=float(d["fy"]),

@@ -173,9 +173,11 @@ def test_load_rgbd_camera_not_fitting(tmp_path):
 
 
 @pytest.mark.parametrize("camera, message", [
-    ({"fx": None}, "camera file .*camera.json's fx must be a number, got None"),
-    ({"width": True}, "width must be a number, got True"),
-    ({"cy": "12"}, "cy must be a number, got '12'"),
+    ({"fx": None}, "camera file .*camera.json's fx must be a finite number, got None"),
+    ({"width": True}, "width must be a finite number, got True"),
+    ({"cy": "12"}, "cy must be a finite number, got '12'"),
+    ({"width": float("inf")}, "width must be a finite number, got inf"),
+    ({"fx": float("nan")}, "fx must be a finite number, got nan"),
 ])
 def test_load_rgbd_camera_values_that_are_not_numbers(tmp_path, camera, message):
     rgb, depth, cam = _write_rgbd(tmp_path)
