@@ -158,6 +158,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_ensemble_parser(sub)
     _add_train_zoo_parser(sub)
     _add_sweep_parser(sub)
+    from csglab.evaluate import add_parser as add_evaluate_parser
+    add_evaluate_parser(sub)
     return parser
 
 
