@@ -14,7 +14,8 @@ from csglab import evaluate as ev
 from csglab.cli import main
 from csglab.data import samples_dir
 
-ARGS = ["--configs", "4:0,4:1", "--steps", "3", "--size", "36x48", "--n-free", "3000", "--zoo", "none", "--quiet"]
+ARGS = ["--configs", "4:0,4:1", "--steps", "3", "--size", "36x48", "--n-free", "3000", "--zoo", "none",
+        "--quiet"]
 
 
 @pytest.fixture
