@@ -1,3 +1,5 @@
+import os
+
 import pytest
 import torch
 
@@ -13,3 +15,16 @@ def cube_minus_cube() -> Primitives:
 @pytest.fixture(autouse=True)
 def _seed():
     torch.manual_seed(0)
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    """A private CSGLAB_CACHE for one test module's generated rooms and scene sets."""
+    path = tmp_path_factory.mktemp("cache")
+    old = os.environ.get("CSGLAB_CACHE")
+    os.environ["CSGLAB_CACHE"] = str(path)
+    yield path
+    if old is None:
+        del os.environ["CSGLAB_CACHE"]
+    else:
+        os.environ["CSGLAB_CACHE"] = old

@@ -20,19 +20,6 @@ from csglab.train import TrainConfig, template_start, train
 H, W = 48, 64
 
 
-@pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    """A private CSGLAB_CACHE for this module's generated rooms and scene sets."""
-    path = tmp_path_factory.mktemp("cache")
-    old = os.environ.get("CSGLAB_CACHE")
-    os.environ["CSGLAB_CACHE"] = str(path)
-    yield path
-    if old is None:
-        del os.environ["CSGLAB_CACHE"]
-    else:
-        os.environ["CSGLAB_CACHE"] = old
-
-
 def test_config_bad_input() -> None:
     with pytest.raises(ValueError, match="at least 32x32"):
         TrainConfig(size=(24, 32))

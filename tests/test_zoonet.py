@@ -3,8 +3,6 @@ use as an ensemble's network starts (the shipped pretrained zoo where it is pres
 
 from __future__ import annotations
 
-import os
-
 import pytest
 import torch
 
@@ -17,18 +15,6 @@ from csglab.zoonet import SharedZooNet, load_zoo, pretrained_path, save_zoo, tra
 
 H, W = 48, 64
 CONFIGS = parse_configs("4:0,4:1")
-
-
-@pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    path = tmp_path_factory.mktemp("cache")
-    old = os.environ.get("CSGLAB_CACHE")
-    os.environ["CSGLAB_CACHE"] = str(path)
-    yield path
-    if old is None:
-        del os.environ["CSGLAB_CACHE"]
-    else:
-        os.environ["CSGLAB_CACHE"] = old
 
 
 def _base(**kw) -> TrainConfig:
