@@ -223,6 +223,9 @@ NYU_CAMERA = Camera(518.86, 519.47, 325.58, 253.74, 640, 480)
 # --------------------------------------------------------------------------- frame
 
 
+MAX_SIDE = 8192
+"""Largest image side a frame is resized to (`RGBDFrame.resized`, ``--size``): beyond it one frame's samples
+no longer fit a laptop's memory."""
 DEPTH_RANGE_M = (0.05, 100.0)
 """Plausible depths in metres (indoor RGB-D to outdoor LiDAR): a frame whose median valid depth lies outside
 is refused by `load_rgbd` as in the wrong units (millimetres read as metres, or the reverse)."""
@@ -327,8 +330,9 @@ class RGBDFrame:
         """
         if (width, height) == (self.width, self.height):
             return replace(self)
-        if width <= 0 or height <= 0:
-            raise ValueError(f"target size must be positive, got {height}x{width} (HxW)")
+        if width <= 0 or height <= 0 or max(width, height) > MAX_SIDE:
+            raise ValueError(f"target size must be positive and at most {MAX_SIDE} pixels a side, got "
+                             f"{height}x{width} (HxW)")
         src_v = _nearest_index(self.height, height)
         src_u = _nearest_index(self.width, width)
 

@@ -67,12 +67,17 @@ def _require_single(prims: Primitives) -> None:
                          "use prims.unbind()")
 
 
+MAX_RESOLUTION = 512
+"""Largest grid side `sdf_grid` takes: 512³ points of float32 SDF are 0.5 GB, more does not fit a laptop."""
+
+
 def sdf_grid(prims: Primitives, resolution: int, box: np.ndarray | None = None,
              chunk: int = 262_144) -> tuple[np.ndarray, np.ndarray]:
     """The CSG's SDF on a resolution³ grid over ``box`` (default `bounds`): (values, box)."""
     _require_single(prims)
-    if not isinstance(resolution, int) or resolution < 8:
-        raise ValueError(f"resolution must be an integer ≥ 8, got {resolution!r}")
+    if not isinstance(resolution, int) or not 8 <= resolution <= MAX_RESOLUTION:
+        raise ValueError(f"resolution (--mesh-resolution) must be an integer in 8..{MAX_RESOLUTION} (a "
+                         f"resolution³ grid; 512³ is 134 M points), got {resolution!r}")
     box = bounds(prims) if box is None else np.asarray(box, dtype=np.float64)
     if box.shape != (2, 3) or not np.all(box[1] > box[0]):
         raise ValueError(f"box must be [[xmin, ymin, zmin], [xmax, ymax, zmax]], got {box.tolist()}")

@@ -78,6 +78,10 @@ def _angles_from_normals(n: Tensor) -> tuple[Tensor, Tensor]:
     return theta, phi
 
 
+MAX_PRIMITIVES, MAX_FACES = 1024, 256
+"""Largest primitive and face counts (the paper: 36 and 12); beyond them a fit no longer fits in memory."""
+
+
 def _is_int(v: object) -> bool:
     """An integer count: Python's or NumPy's, never a bool."""
     return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
@@ -86,8 +90,8 @@ def _is_int(v: object) -> bool:
 def _check_counts(k_total: int, k_neg: int, faces: int, mode: str) -> None:
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-    if not _is_int(k_total) or k_total < 1:
-        raise ValueError(f"k_total must be a positive integer, got {k_total!r}")
+    if not _is_int(k_total) or not 1 <= k_total <= MAX_PRIMITIVES:
+        raise ValueError(f"k_total must be an integer in 1..{MAX_PRIMITIVES}, got {k_total!r}")
     if not _is_int(k_neg) or k_neg < 0:
         raise ValueError(f"k_neg must be a non-negative integer, got {k_neg!r}")
     if k_neg >= k_total:
@@ -95,8 +99,9 @@ def _check_counts(k_total: int, k_neg: int, faces: int, mode: str) -> None:
             f"k_neg ({k_neg}) must be smaller than k_total ({k_total}): at least one primitive "
             "must be positive"
         )
-    if not _is_int(faces) or faces < 4:
-        raise ValueError(f"faces must be an integer ≥ 4 (a bounded polytope), got {faces!r}")
+    if not _is_int(faces) or not 4 <= faces <= MAX_FACES:
+        raise ValueError(f"faces must be an integer in 4..{MAX_FACES} (≥ 4: a bounded polytope), "
+                         f"got {faces!r}")
     if mode == PARALLELEPIPED and faces != 6:
         raise ValueError(f"parallelepiped mode has exactly 6 faces, got faces={faces}")
 

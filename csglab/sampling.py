@@ -297,6 +297,10 @@ def free_space_box(surface: ArrayT, normalisation: Normalisation, pad: float = 0
     return lo, hi
 
 
+MAX_FREE = 50_000_000
+"""Most free-space samples `make_samples` draws (50 M points are 0.6 GB with labels; the paper uses 1 M)."""
+
+
 def make_samples(
     frame: RGBDFrame,
     epsilon: float = 0.02,
@@ -317,8 +321,8 @@ def make_samples(
         raise ValueError(f"near must be in (0, 1], got {near}")
     if not epsilon > 0:
         raise ValueError(f"epsilon must be positive, got {epsilon}")
-    if n_free < 0:
-        raise ValueError(f"n_free must be >= 0, got {n_free}")
+    if n_free < 0 or n_free > MAX_FREE:
+        raise ValueError(f"n_free (--n-free) must be in 0..{MAX_FREE:,} (free-space samples), got {n_free}")
     cam = frame.camera
     pts, pix = point_cloud(frame)
     norm = normalise(pts)

@@ -78,3 +78,25 @@ def test_ctrl_c_is_one_line_and_exit_status_130(monkeypatch, capsys):
     argv = ["fit", "--sample", "room_000", "--k-total", "4", "--k-neg", "1", "--out", "unused"]
     assert cli.main(argv) == 130
     assert capsys.readouterr().err.strip() == "csglab fit: interrupted"
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--k-total", str(10 ** 9)], "k_total must be an integer in 1..1024"),
+    (["--faces", str(10 ** 9)], "faces must be an integer in 4..256"),
+    (["--n-free", str(10 ** 12)], "n_free (--n-free) must be in 0..50,000,000"),
+    (["--size", "100000x100000"], "at most 8192 pixels a side"),
+    (["--mesh-resolution", "3000"], "must be an integer in 8..512"),
+])
+def test_huge_values_are_refused_in_one_line(tmp_path, capsys, extra, message):
+    from csglab.cli import main
+
+    args = {"--k-total": "4", "--k-neg": "1", "--steps": "2", "--size": "36x48", "--n-free": "2000",
+            "--faces": "6", "--mesh-resolution": "16"}
+    args.update(dict(zip(extra[::2], extra[1::2])))
+    argv = ["fit", "--sample", "room_000", "--quiet", "--out", str(tmp_path / "o")]
+    for k, v in args.items():
+        argv += [k, v]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1 and "Traceback" not in err
+    assert not (tmp_path / "o").exists()

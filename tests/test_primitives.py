@@ -145,7 +145,7 @@ def test_cuda():
     (dict(k_total=4, k_neg=4), "smaller than k_total"),
     (dict(k_total=4, k_neg=5), "smaller than k_total"),
     (dict(k_total=4, k_neg=-1), "non-negative"),
-    (dict(k_total=0, k_neg=0), "positive integer"),
+    (dict(k_total=0, k_neg=0), "an integer in 1..1024"),
     (dict(k_total=4, faces=3), "faces"),
     (dict(k_total=4, faces=8, mode=PARALLELEPIPED), "exactly 6"),
     (dict(k_total=4, mode="sphere"), "mode"),
