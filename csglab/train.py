@@ -101,6 +101,10 @@ T = TypeVar("T")
 # ------------------------------------------------------------------------------ training
 
 
+MAX_SCENES = 200_000
+"""Most training scenes a run takes: 2048 rooms at 120 × 160 are 0.8 GB in the cache and in memory."""
+
+
 @dataclass
 class TrainConfig:
     """Everything that defines a training run (stored in its checkpoints).
@@ -154,6 +158,9 @@ class TrainConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        if self.scenes > MAX_SCENES:
+            raise ValueError(f"scenes must be at most {MAX_SCENES:,} (each is rendered into the cache and held in "
+                             f"memory), got {self.scenes:,}")
         if not isinstance(self.template_rooms, int) or self.template_rooms < 1:
             raise ValueError(f"template_rooms must be a positive integer, got {self.template_rooms!r}")
         if not isinstance(self.template_steps, int) or self.template_steps < 0:

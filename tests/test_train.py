@@ -282,3 +282,8 @@ def test_non_finite_weights_are_never_saved(tmp_path) -> None:
     with pytest.raises(ValueError, match="no longer finite"):
         save_checkpoint(tmp_path / "c.pt", model)
     assert not list(tmp_path.iterdir())
+
+
+def test_config_refuses_more_scenes_than_fit() -> None:
+    with pytest.raises(ValueError, match="scenes must be at most 200,000"):
+        TrainConfig(scenes=10 ** 9)
