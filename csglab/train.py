@@ -159,8 +159,8 @@ class TrainConfig:
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
         if self.scenes > MAX_SCENES:
-            raise ValueError(f"scenes must be at most {MAX_SCENES:,} (each is rendered into the cache and held in "
-                             f"memory), got {self.scenes:,}")
+            raise ValueError(f"scenes must be at most {MAX_SCENES:,} (each is rendered into the cache and "
+                             f"held in memory), got {self.scenes:,}")
         if not isinstance(self.template_rooms, int) or self.template_rooms < 1:
             raise ValueError(f"template_rooms must be a positive integer, got {self.template_rooms!r}")
         if not isinstance(self.template_steps, int) or self.template_steps < 0:
