@@ -108,11 +108,12 @@ def _read_rows(path: Path | None) -> list[dict]:
 def score(runs: dict[str, Path], steps_wanted: list[str], configs: list[Config], random_configs: list[Config],
           seeds: list[int], rooms: int, real: bool = True, rows_path: Path | None = None,
           net_steps: tuple[int, ...] = NET_STEPS, random_steps: tuple[int, ...] = RANDOM_STEPS,
-          progress: bool = True) -> list[dict]:
+          progress: bool = True, shard: tuple[int, int] = (0, 1)) -> list[dict]:
     """Score the snapshots of ``runs`` at ``steps_wanted`` (training steps, or "last") for ``configs``, and
     random starts of ``random_configs``, on every frame and seed. Each frame's rows are appended to
     ``rows_path`` (JSON lines) as soon as they are done, and (frame, seed, key) already there are skipped,
-    so an interrupted or partial study resumes and several calls add to one file."""
+    so an interrupted or partial study resumes and several calls add to one file. ``shard`` = (i, n) takes
+    every n-th frame from the i-th, for n processes side by side (each with its own rows file)."""
     from tqdm.auto import tqdm
 
     done = {(r["frame"], r["seed"], r["key"]) for r in _read_rows(rows_path)}
@@ -125,7 +126,7 @@ def score(runs: dict[str, Path], steps_wanted: list[str], configs: list[Config],
                 raise SystemExit(f"run {name} has no snapshot at step {step} (has {sorted(snaps)})")
             chosen[(name, step)] = load_zoo(snaps[step])
     size = next(iter(chosen.values())).size if chosen else (120, 160)
-    frames = frames_to_score(rooms, size, real)
+    frames = frames_to_score(rooms, size, real)[shard[0]::shard[1]]
     out = []
     todo = [(f, s) for s in seeds for f in frames]
     for frame, seed in tqdm(todo, desc="frames x seeds", disable=not progress):
@@ -191,6 +192,7 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--rooms", type=int, default=24)
     s.add_argument("--no-real", action="store_true")
     s.add_argument("--rows", type=Path, required=True, help="JSON-lines file the rows are appended to")
+    s.add_argument("--shard", default="0/1", help="I/N: score every N-th frame from the I-th (parallel runs)")
     r = sub.add_parser("report", help="summarise --rows into the study's JSON and figure")
     r.add_argument("--runs", required=True)
     r.add_argument("--rows", type=Path, required=True)
@@ -232,7 +234,8 @@ def main(argv: list[str] | None = None) -> int:
     rnd = list(parse_configs(a.random_configs)) if a.random_configs else []
     score(runs, a.snapshots.split(",") if runs else [], list(parse_configs(a.configs)), rnd,
           [int(v) for v in a.seeds.split(",")], a.rooms, real=not a.no_real, rows_path=a.rows,
-          net_steps=tuple(int(v) for v in a.net_steps.split(",")))
+          net_steps=tuple(int(v) for v in a.net_steps.split(",")),
+          shard=tuple(int(v) for v in a.shard.split("/")))
     return 0
 
 
