@@ -274,11 +274,13 @@ def train_shared(out_dir: str | os.PathLike, configs: Sequence[Config] = PAPER_Z
     if opt_state is not None:
         opt.load_state_dict(opt_state)
 
+    commit = _git_commit()  # the code this run started from
+
     def provenance() -> dict[str, Any]:
         return {"reading": reading, "steps": step, "images_seen": step * base.batch, "batch": base.batch,
                 "size": list(base.size), "scenes": base.scenes, "source": base.source, "lr": base.lr,
                 "train_seconds": round(spent, 1), "threads": torch.get_num_threads(), "device": str(dev),
-                "commit": _git_commit(), "config": base.to_dict()}
+                "commit": commit, "config": base.to_dict()}
 
     def save() -> None:
         state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
