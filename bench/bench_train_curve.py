@@ -148,13 +148,22 @@ def score(runs: dict[str, Path], steps_wanted: list[str], configs: list[Config],
 
 
 def report(rows: list[dict], runs: dict[str, Path]) -> dict:
-    """The study's JSON: each run's provenance (its last snapshot) and the summary (the rows stay in their
-    JSON-lines file)."""
+    """The study's JSON: each run's provenance (its last snapshot) and the summaries (`summarise_curve`) on
+    the data_samples rooms (``summary``, what the figure draws), on the real frames and on all of them (the
+    rows stay in their JSON-lines file)."""
     prov = {name: load_zoo(snapshots(d)[max(snapshots(d))]).provenance for name, d in runs.items()}
     return {"bench": "train_curve", "paper_images": PAPER_IMAGES,
             "runs": {k: str(v) for k, v in runs.items()},
             "frames": sorted({r["frame"] for r in rows}), "seeds": sorted({r["seed"] for r in rows}),
-            "n_rows": len(rows), "provenance": prov, "summary": summarise_curve(rows, max(RANDOM_STEPS))}
+            "n_rows": len(rows), "provenance": prov,
+            "summary": summarise_curve([r for r in rows if r["frame"].startswith("room_")],
+                                       max(RANDOM_STEPS)),
+            "summary_real": _maybe(summarise_curve, [r for r in rows if not r["frame"].startswith("room_")]),
+            "summary_all": summarise_curve(rows, max(RANDOM_STEPS))}
+
+
+def _maybe(fn, rows: list[dict]) -> dict | None:
+    return fn(rows) if rows else None
 
 
 def _parse_runs(text: str) -> dict[str, Path]:
