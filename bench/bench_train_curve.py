@@ -180,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="stage", required=True)
     t = sub.add_parser("train")
-    t.add_argument("--reading", default="split")
+    t.add_argument("--reading", default="joint")
     t.add_argument("--out", type=Path, required=True)
     t.add_argument("--steps", type=int, default=2000)
     t.add_argument("--snapshots", default="30,120,480,2000")

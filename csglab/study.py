@@ -72,8 +72,10 @@ def training_curve_figure(result: dict[str, Any], configs: list[str] | None = No
     s = result["summary"]
     rows = list(s["network"].values())
     if configs is None:
-        configs = sorted({r["config"] for r in rows if sum(q["config"] == r["config"] for q in rows) > 1}
-                         or {r["config"] for r in rows})
+        per_run: dict[tuple[str, str], int] = {}
+        for r in rows:
+            per_run[(r["run"], r["config"])] = per_run.get((r["run"], r["config"]), 0) + 1
+        configs = sorted({c for (_, c), n in per_run.items() if n > 1}) or sorted({c for _, c in per_run})
     fig, axes = plt.subplots(1, len(configs), figsize=(5.2 * len(configs), 4.0), squeeze=False)
     colours = ("tab:gray", "tab:blue", "tab:green", "tab:purple")
     for ax, config in zip(axes[0], configs):

@@ -222,11 +222,12 @@ def _snapshot_name(step: int) -> str:
 
 
 def train_shared(out_dir: str | os.PathLike, configs: Sequence[Config] = PAPER_ZOO,
-                 base: TrainConfig | None = None, reading: str = "split", *, steps: int = 1000,
+                 base: TrainConfig | None = None, reading: str = "joint", *, steps: int = 1000,
                  minutes: float | None = None, snapshots: Sequence[int] = (), progress: bool = True,
                  device: str | torch.device | None = None, scenes: SceneSet | None = None,
                  threads: int | None = None) -> SharedTrainResult:
-    """Train a `SharedZooNet` for ``configs`` into ``out_dir`` under the loss ``reading`` (`READINGS`).
+    """Train a `SharedZooNet` for ``configs`` into ``out_dir`` under the loss ``reading`` (`READINGS`; default
+    the paper's joint gradient, which gave the better network starts in bench/results/train_curve.json).
 
     ``base`` gives the data and optimiser settings (`TrainConfig`: scenes, size, batch, lr, samples per
     image, augmentation; its counts are ignored). Every head starts from its own `template_start` (none when
@@ -364,7 +365,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ValueError(f"--steps must be a positive integer, got {steps}")
         cfg = TrainConfig.from_dict(shipped["config"]) if "config" in shipped else TrainConfig()
         cfg = replace(cfg, scenes=args.scenes or cfg.scenes, batch=args.batch or cfg.batch, val_scenes=0)
-        reading = args.reading or shipped.get("reading", "split")
+        reading = args.reading or shipped.get("reading", "joint")
         reading_weights(reading)
         eta = estimate_seconds(steps)
         if not args.quiet:
