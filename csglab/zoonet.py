@@ -42,7 +42,7 @@ import torch
 from torch import Tensor, nn
 
 from csglab import _cscan
-from csglab.atomic import atomic_path
+from csglab.atomic import atomic_path, write_bytes
 from csglab.ensemble import PAPER_ZOO, Config, check_zoo
 from csglab.losses import JOINT, LossWeights, loss_terms, loss_terms_sets
 from csglab.net import PrimitiveNet, library_versions, pick_device
@@ -325,7 +325,7 @@ def train_shared(out_dir: str | os.PathLike, configs: Sequence[Config] = PAPER_Z
     if not (out / _snapshot_name(step)).is_file():
         save_zoo(out / _snapshot_name(step), model, provenance())
     path = save_zoo(out / "zoo.pt", model, provenance())
-    (out / "zoo.json").write_text(json.dumps(provenance(), indent=1) + "\n")
+    write_bytes(out / "zoo.json", (json.dumps(provenance(), indent=1) + "\n").encode())
     model.eval()
     return SharedTrainResult(model, path, step, spent, history)
 
