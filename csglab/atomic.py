@@ -3,6 +3,8 @@
 Every file csglab writes goes to a temporary file in the same folder first and is renamed onto
 its target only once complete (``os.replace`` is atomic on one file system). The file gets the mode
 any new file would get (0666 less the umask: 0644 under the usual umask 022), not mkstemp's 0600.
+Temporary names carry the writer's process id: one a SIGKILL left behind (it cannot clean up after itself)
+is removed by the next write of the same target, once that process is gone.
 """
 
 from __future__ import annotations
@@ -20,12 +22,34 @@ def _umask() -> int:
     return mask
 
 
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
+
+
+def _clear_dead_temporaries(folder: Path, prefix: str) -> None:
+    """Remove ``folder/<prefix><pid>…`` left by a writer process that no longer runs."""
+    import re
+    import shutil
+
+    for p in folder.iterdir() if folder.is_dir() else ():
+        m = re.match(r"(\d+)[.-]", p.name[len(prefix):]) if p.name.startswith(prefix) else None
+        if m and int(m.group(1)) != os.getpid() and not _alive(int(m.group(1))):
+            shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
+
+
 @contextmanager
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; when the block succeeds it replaces ``path``, when
     it raises the temporary file is removed and ``path`` is untouched."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    _clear_dead_temporaries(path.parent, f".{path.name}.")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp")
     try:
         os.fchmod(fd, 0o666 & ~_umask())
     finally:
@@ -83,7 +107,9 @@ def atomic_folder(out: str | os.PathLike, replaces: tuple[str, ...] = ()) -> Ite
         lock.close()
         raise ValueError(f"another csglab run is writing {out} right now; wait for it or choose another --out"
                          ) from None
-    stage = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.staging-"))
+    for kind in ("staging", "old"):  # what a killed writer left: we hold the lock, so it is nobody's now
+        _clear_dead_temporaries(out.parent, f".{out.name}.{kind}-")
+    stage = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.staging-{os.getpid()}-"))
     os.chmod(stage, 0o777 & ~_umask())
     try:
         if out.is_dir():
@@ -100,7 +126,7 @@ def atomic_folder(out: str | os.PathLike, replaces: tuple[str, ...] = ()) -> Ite
         elif _exchange(stage, out):
             shutil.rmtree(stage)  # now the old folder
         else:
-            old = out.parent / f".{out.name}.old-{os.getpid()}"
+            old = out.parent / f".{out.name}.old-{os.getpid()}-"
             os.replace(out, old)
             os.replace(stage, out)
             shutil.rmtree(old)

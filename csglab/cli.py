@@ -45,57 +45,11 @@ from typing import Any
 import numpy as np
 import torch
 
+from csglab import cliargs
 from csglab.atomic import atomic_folder, write_bytes
+from csglab.cliargs import EXIT_USAGE
 
-EXIT_USAGE = 2
 FIT_FORMAT = "csglab.fit/1"
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse, with errors as one line on stderr (``csglab fit: error: …``) and exit status 2."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(EXIT_USAGE, f"{self.prog}: error: {' '.join(message.split())}\n")
-
-
-def _size(text: str) -> tuple[int, int]:
-    from csglab.data import parse_size
-
-    try:
-        return parse_size(text)
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
-
-
-def _device(text: str) -> str:
-    """``--device``: a torch device this machine has (`csglab.net.pick_device`), checked before any work."""
-    from csglab.net import pick_device
-
-    try:
-        pick_device(text)
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
-    return text
-
-
-def _positive(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f"must be positive, got {v}")
-    return v
-
-
-def _non_negative(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be ≥ 0, got {v}")
-    return v
 
 
 def _add_input_args(p: argparse.ArgumentParser) -> None:
@@ -106,38 +60,41 @@ def _add_input_args(p: argparse.ArgumentParser) -> None:
                    help="depth: 16-bit PNG in camera.json's depth_scale units (0 = invalid) or .npy metres")
     g.add_argument("--camera", metavar="PATH", type=Path,
                    help="camera JSON with fx, fy, cx, cy, width, height (and depth_scale, default 1000)")
-    g.add_argument("--size", metavar="HxW", type=_size, default=(240, 320),
+    g.add_argument("--size", metavar="HxW", type=cliargs.size, default=(240, 320),
                    help="resize the frame (intrinsics follow) to this size before fitting, height first "
                         "(default 240x320, the paper's NYUv2 size)")
 
 
 def _add_model_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("primitives")
-    g.add_argument("--k-total", metavar="K", type=_positive, required=True, help="number of primitives")
-    g.add_argument("--k-neg", metavar="N", type=_non_negative, required=True,
+    g.add_argument("--k-total",
+                   metavar="K", type=cliargs.positive, required=True, help="number of primitives")
+    g.add_argument("--k-neg", metavar="N", type=cliargs.non_negative, required=True,
                    help="how many of them are negative (0 ≤ N < K)")
-    g.add_argument("--faces", metavar="F", type=_positive, default=6,
+    g.add_argument("--faces", metavar="F", type=cliargs.positive, default=6,
                    help="faces per primitive: 6 = the paper's parallelepipeds, others general polytopes")
 
 
 def _add_run_args(p: argparse.ArgumentParser, g, files: str) -> None:
     """--seed, --n-free, --device (into group ``g``) and the output group (--out, --mesh-resolution,
     --quiet) that ``fit`` and ``ensemble`` share."""
-    g.add_argument("--seed", metavar="SEED", type=int, default=0, help="seed of the start and the sampling")
-    g.add_argument("--n-free", metavar="N", type=_positive, default=1_000_000,
+    g.add_argument("--seed",
+                   metavar="SEED", type=cliargs.seed, default=0, help="seed of the start and the sampling")
+    g.add_argument("--n-free", metavar="N", type=cliargs.positive, default=1_000_000,
                    help="free-space samples drawn in the bounding box (default 1000000, the paper's)")
-    g.add_argument("--device", default="cpu", type=_device,
+    g.add_argument("--device", default="cpu", type=cliargs.device,
                    help="torch device, e.g. cpu or cuda (default cpu)")
     o = p.add_argument_group("output")
-    o.add_argument("--out", metavar="DIR", type=Path, required=True,
+    o.add_argument("--out", metavar="DIR", type=cliargs.out_folder, required=True,
                    help=f"output folder (created if missing; its {files} files are replaced)")
-    o.add_argument("--mesh-resolution", metavar="R", type=_positive, default=128,
+    o.add_argument("--mesh-resolution", metavar="R", type=cliargs.positive, default=128,
                    help="marching-cubes grid size of mesh.glb (default 128)")
     o.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="csglab", description="csglab: convex decomposition with negative primitives.")
+    parser = cliargs.Parser(prog="csglab",
+                            description="csglab: convex decomposition with negative primitives.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     fit = sub.add_parser("fit", help="fit primitives to one RGB-D frame by descent from a random start",
                          description="Fit primitives to one RGB-D frame by descent from a random start and "
@@ -145,7 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_input_args(fit)
     _add_model_args(fit)
     g = fit.add_argument_group("descent")
-    g.add_argument("--steps", metavar="S", type=_positive, default=None,
+    g.add_argument("--steps", metavar="S", type=cliargs.positive, default=None,
                    help="AdamW steps (default 1000: a random start needs about that many; "
                         "200 with --checkpoint)")
     _add_run_args(fit, g, "four")
@@ -232,13 +189,11 @@ FIT_FILES = ("metrics.json", "primitives.json", "mesh.glb", "render.png")
 
 
 def _check_out(args: argparse.Namespace, names: tuple[str, ...]) -> Path:
-    """``--out`` as a Path, or ValueError when it is a file or would overwrite an input file."""
+    """``--out`` (checked by `cliargs.out_folder`), or ValueError when it would overwrite an input file."""
     out = Path(args.out)
     inputs = {Path(f).resolve() for f in (args.rgb, args.depth, args.camera) if f is not None}
     if any((out / n).resolve() in inputs for n in names):
         raise ValueError(f"--out {out} would overwrite an input file")
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out} exists and is not a folder")
     return out
 
 
@@ -263,8 +218,8 @@ def run_fit(args: argparse.Namespace) -> int:
 
     Primitives.random(args.k_total, args.k_neg, args.faces)  # validates the counts before any work
     t_start = time.perf_counter()
-    frame, source = _load_frame(args)
     out = _check_out(args, FIT_FILES)
+    frame, source = _load_frame(args)
     device = torch.device(args.device)
     samples = make_samples(frame, n_free=args.n_free, seed=args.seed)
     args.steps = args.steps or (200 if args.checkpoint else 1000)
@@ -300,15 +255,6 @@ def run_fit(args: argparse.Namespace) -> int:
 ENSEMBLE_FILES = ("table.csv", "table.json", "zoo.png", *FIT_FILES)
 
 
-def _configs(text: str):
-    from csglab.ensemble import parse_configs
-
-    try:
-        return parse_configs(text)
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
-
-
 def _add_ensemble_parser(sub: Any) -> None:
     """``csglab ensemble``: the zoo on one frame, S→R and / or R→S (`csglab.ensemble`)."""
     from csglab.ensemble import STRATEGIES
@@ -329,34 +275,17 @@ def _add_ensemble_parser(sub: Any) -> None:
                         "DIR/k{K}_n{N}_f{F}/checkpoint.pt (as train-zoo writes them); 'none' for random "
                         "starts. Configurations without a "
                         "network start at random")
-    g.add_argument("--configs", metavar="LIST", type=_configs, default="paper",
+    g.add_argument("--configs", metavar="LIST", type=cliargs.configs, default="paper",
                    help="K_total:K− items, comma-separated (K_total:K−:faces for other face counts), or "
                         "'paper' (the paper's 18, default) or 'pos' (12:0,24:0,36:0)")
     g.add_argument("--strategy", choices=STRATEGIES, default="r2s",
                    help="r2s: polish all, keep the lowest AbsRel (default); s2r: keep the start with the "
                         "fewest misclassified samples, polish only it; both: r2s, and S→R read off the same "
                         "run (the chosen fit is R→S's)")
-    g.add_argument("--steps", metavar="S", type=_positive, default=200,
+    g.add_argument("--steps", metavar="S", type=cliargs.positive, default=200,
                    help="polishing steps per model (default 200, the paper's)")
     _add_run_args(p, g, "seven")
     p.set_defaults(run=run_ensemble)
-
-
-def _zoo_arg(value: str | None) -> Path | None:
-    """``--zoo``: 'none' → random starts; unset → the shipped pretrained zoo (random where it is missing);
-    a path → itself, checked (one line naming it when missing, corrupt or foreign)."""
-    from csglab.zoonet import load_zoo, pretrained_path
-
-    if value is not None and value.lower() == "none":
-        return None
-    path = pretrained_path() if value is None else Path(value)
-    if value is None and not path.is_file():
-        return None
-    if not path.exists():
-        raise ValueError(f"--zoo {path} does not exist")
-    if path.is_file():
-        load_zoo(path)  # ValueError naming the file when it is not a zoo
-    return path
 
 
 def run_ensemble(args: argparse.Namespace) -> int:
@@ -367,8 +296,8 @@ def run_ensemble(args: argparse.Namespace) -> int:
     from csglab.viz import save_figure
 
     t_start = time.perf_counter()
-    configs = _configs(args.configs) if isinstance(args.configs, str) else args.configs
-    args.zoo = _zoo_arg(args.zoo)
+    configs = cliargs.configs(args.configs) if isinstance(args.configs, str) else args.configs
+    args.zoo = cliargs.zoo(args.zoo)
     frame, source = _load_frame(args)
     out = _check_out(args, ENSEMBLE_FILES)
     res = ensemble(frame, configs, args.strategy, args.zoo, args.steps, args.seed, args.n_free,
@@ -410,21 +339,24 @@ def _add_train_zoo_parser(sub: Any) -> None:
                     "(checkpoint.pt, train.json). Finished configurations are skipped, an interrupted one is "
                     "resumed; DIR/zoo.json lists them all. Runs data-parallel, unchanged, under torchrun "
                     "--nproc-per-node N (gloo on CPU, nccl on CUDA; --batch is the global batch).")
-    p.add_argument("--out", metavar="DIR", type=Path, required=True, help="zoo folder")
-    p.add_argument("--configs", metavar="LIST", type=_configs, default="paper",
+    p.add_argument("--out", metavar="DIR", type=cliargs.out_folder, required=True, help="zoo folder")
+    p.add_argument("--configs", metavar="LIST", type=cliargs.configs, default="paper",
                    help="K_total:K− items, comma-separated, or 'paper' (the paper's 18, default) or 'pos'")
     limit = p.add_mutually_exclusive_group()
-    limit.add_argument("--minutes-per-model", metavar="M", type=float, default=None,
+    limit.add_argument("--minutes-per-model", metavar="M", type=cliargs.positive_float, default=None,
                        help="wall-time budget per model, over interruptions")
-    limit.add_argument("--steps", metavar="S", type=_positive, default=None,
+    limit.add_argument("--steps", metavar="S", type=cliargs.positive, default=None,
                        help="training steps per model (default: TrainConfig's 1000)")
-    p.add_argument("--scenes", metavar="N", type=_positive, default=256, help="training rooms (default 256)")
-    p.add_argument("--size", metavar="HxW", type=_size, default=(120, 160),
+    p.add_argument("--scenes",
+                   metavar="N", type=cliargs.positive, default=256, help="training rooms (default 256)")
+    p.add_argument("--size", metavar="HxW", type=cliargs.size, default=(120, 160),
                    help="training image size, height first (default 120x160)")
-    p.add_argument("--batch", metavar="B", type=_positive, default=32, help="images per step (default 32)")
-    p.add_argument("--seed", metavar="SEED", type=int, default=0)
-    p.add_argument("--device", default=None, type=_device, help="cpu or cuda (default: cuda when present)")
-    p.add_argument("--threads", metavar="N", type=_positive, default=None, help="CPU threads for torch")
+    p.add_argument("--batch",
+                   metavar="B", type=cliargs.positive, default=32, help="images per step (default 32)")
+    p.add_argument("--seed", metavar="SEED", type=cliargs.seed, default=0)
+    p.add_argument("--device",
+                   default=None, type=cliargs.device, help="cpu or cuda (default: cuda when present)")
+    p.add_argument("--threads", metavar="N", type=cliargs.threads, default=None, help="CPU threads for torch")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=run_train_zoo)
 
@@ -437,8 +369,6 @@ def run_train_zoo(args: argparse.Namespace) -> int:
 
     if args.threads is not None:
         torch.set_num_threads(args.threads)
-    if args.minutes_per_model is not None and not args.minutes_per_model > 0:
-        raise ValueError(f"--minutes-per-model must be > 0, got {args.minutes_per_model}")
     base = TrainConfig(scenes=args.scenes, size=args.size, batch=args.batch, seed=args.seed)
     with distributed(args.device) as (rank, _):
         index = train_zoo(args.out, args.configs, steps=args.steps, minutes_per_model=args.minutes_per_model,
@@ -468,15 +398,18 @@ def _add_sweep_parser(sub: Any) -> None:
     _add_input_args(p)
     p.set_defaults(size=(120, 160))
     g = p.add_argument_group("sweep")
-    g.add_argument("--k-total", metavar="K", type=_positive, required=True, help="number of primitives")
-    g.add_argument("--faces", metavar="F", type=_positive, default=6, help="faces per primitive (default 6)")
-    g.add_argument("--k-neg-step", metavar="S", type=_positive, default=4, help="K− step (default 4)")
-    g.add_argument("--steps", metavar="S", type=_positive, default=200,
+    g.add_argument("--k-total",
+                   metavar="K", type=cliargs.positive, required=True, help="number of primitives")
+    g.add_argument("--faces",
+                   metavar="F", type=cliargs.positive, default=6, help="faces per primitive (default 6)")
+    g.add_argument("--k-neg-step", metavar="S", type=cliargs.positive, default=4, help="K− step (default 4)")
+    g.add_argument("--steps", metavar="S", type=cliargs.positive, default=200,
                    help="polishing steps per fit (default 200)")
-    g.add_argument("--seed", metavar="SEED", type=int, default=0, help="seed of the starts and the sampling")
-    g.add_argument("--n-free", metavar="N", type=_positive, default=200_000,
+    g.add_argument("--seed",
+                   metavar="SEED", type=cliargs.seed, default=0, help="seed of the starts and the sampling")
+    g.add_argument("--n-free", metavar="N", type=cliargs.positive, default=200_000,
                    help="free-space samples drawn in the bounding box (default 200000)")
-    p.add_argument("--out", metavar="DIR", type=Path, required=True,
+    p.add_argument("--out", metavar="DIR", type=cliargs.out_folder, required=True,
                    help="output folder (created if missing; its five files are replaced)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.epilog = "--size defaults to 120x160 here."
@@ -521,29 +454,36 @@ def add_train_arguments(parser: Any) -> None:
     from csglab.train import TrainConfig
 
     p = parser
-    p.add_argument("--k-total", type=int, required=True, help="primitives in total (K_total)")
-    p.add_argument("--k-neg", type=int, default=0, help="negative primitives among them (K−)")
-    p.add_argument("--faces", type=int, default=6, help="faces per primitive (6: parallelepipeds)")
-    p.add_argument("--scenes", type=int, default=256, help="training scenes")
-    p.add_argument("--size", default="120x160",
+    p.add_argument("--k-total", type=cliargs.positive, required=True, help="primitives in total (K_total)")
+    p.add_argument("--k-neg",
+                   type=cliargs.non_negative, default=0, help="negative primitives among them (K−)")
+    p.add_argument("--faces",
+                   type=cliargs.positive, default=6, help="faces per primitive (6: parallelepipeds)")
+    p.add_argument("--scenes", type=cliargs.positive, default=256, help="training scenes")
+    p.add_argument("--size", type=cliargs.size, default="120x160",
                    help="training image size HxW, height first as in the paper's 240x320 (default 120x160)")
-    p.add_argument("--steps", type=int, default=1000, help="training steps (the paper: 20000)")
-    p.add_argument("--batch", type=int, default=32, help="images per step (the paper: 96)")
-    p.add_argument("--lr", type=float, default=2e-4, help="AdamW learning rate")
-    p.add_argument("--minutes", type=float, default=None, help="stop (and checkpoint) after this wall time")
-    p.add_argument("--val-scenes", type=int, default=16, help="held-out validation scenes")
-    p.add_argument("--val-every", type=int, default=50, help="validate every N steps")
-    p.add_argument("--checkpoint-every", type=int, default=200, help="checkpoint every N steps")
-    p.add_argument("--nyu-mat", default=None, help="train on NYUv2's nyu_depth_v2_labeled.mat instead")
-    p.add_argument("--nyu-splits", default=None, help="NYUv2 splits.mat (train / test split)")
+    p.add_argument("--steps", type=cliargs.positive, default=1000, help="training steps (the paper: 20000)")
+    p.add_argument("--batch", type=cliargs.positive, default=32, help="images per step (the paper: 96)")
+    p.add_argument("--lr", type=cliargs.positive_float, default=2e-4, help="AdamW learning rate")
+    p.add_argument("--minutes", type=cliargs.positive_float, default=None,
+                   help="stop (and checkpoint) after this wall time")
+    p.add_argument("--val-scenes", type=cliargs.non_negative, default=16, help="held-out validation scenes")
+    p.add_argument("--val-every", type=cliargs.positive, default=50, help="validate every N steps")
+    p.add_argument("--checkpoint-every", type=cliargs.positive, default=200, help="checkpoint every N steps")
+    p.add_argument("--nyu-mat", type=cliargs.existing_file, default=None,
+                   help="train on NYUv2's nyu_depth_v2_labeled.mat instead")
+    p.add_argument("--nyu-splits",
+                   type=cliargs.existing_file, default=None, help="NYUv2 splits.mat (train / test split)")
     p.add_argument("--no-augment", action="store_true", help="no random flip / scale / crop")
-    p.add_argument("--template-steps", type=int, default=TrainConfig.template_steps,
+    p.add_argument("--template-steps", type=cliargs.non_negative, default=TrainConfig.template_steps,
                    help="descent steps of the template the untrained network predicts (0: a random spread)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--device", default=None, type=_device, help="cpu or cuda (default: cuda when present)")
-    p.add_argument("--threads", type=int, default=None,
+    p.add_argument("--seed", type=cliargs.seed, default=0)
+    p.add_argument("--device",
+                   default=None, type=cliargs.device, help="cpu or cuda (default: cuda when present)")
+    p.add_argument("--threads", type=cliargs.threads, default=None,
                    help="CPU threads for torch (default: torch's; 1 is much faster on a busy shared machine)")
-    p.add_argument("--out", required=True, help="output folder (checkpoint.pt, train.json)")
+    p.add_argument("--out",
+                   type=cliargs.out_folder, required=True, help="output folder (checkpoint.pt, train.json)")
     p.add_argument("--force", action="store_true", help="overwrite an existing checkpoint")
     p.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -552,15 +492,12 @@ def add_train_arguments(parser: Any) -> None:
 def run_train(args: Any) -> dict[str, Any]:
     """``python -m csglab train``: train, write ``out/checkpoint.pt`` and ``out/train.json`` (a summary:
     steps, minutes, images/s, last training loss, validation history); returns the summary."""
-    from csglab.data import parse_size
     from csglab.train import TrainConfig, train
 
     if args.threads is not None:
-        if args.threads < 1:
-            raise ValueError(f"--threads must be ≥ 1, got {args.threads}")
         torch.set_num_threads(args.threads)
     cfg = TrainConfig(k_total=args.k_total, k_neg=args.k_neg, faces=args.faces, scenes=args.scenes,
-                      size=parse_size(args.size), steps=args.steps, batch=args.batch, lr=args.lr,
+                      size=args.size, steps=args.steps, batch=args.batch, lr=args.lr,
                       seed=args.seed, source="nyu" if args.nyu_mat else "rooms", nyu_mat=args.nyu_mat,
                       nyu_splits=args.nyu_splits, augment=not args.no_augment, val_scenes=args.val_scenes,
                       val_every=args.val_every, checkpoint_every=args.checkpoint_every, minutes=args.minutes,
@@ -586,14 +523,22 @@ def cli_train(args: Any) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point: parse ``argv`` (default sys.argv[1:]), run the subcommand, return the exit status."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    """Entry point: parse ``argv`` (default sys.argv[1:]), run the subcommand, return the exit status: 0,
+    2 with one line on stderr for bad input (an option, a file, the file system, memory), 130 on Ctrl-C."""
+    name = cliargs.program_name(sys.argv[1:] if argv is None else argv)
     try:
+        args = build_parser().parse_args(argv)
         return args.run(args)
     except (ValueError, FileNotFoundError) as e:
-        print(f"csglab {args.command}: error: {' '.join(str(e).split())}", file=sys.stderr)
+        print(f"{name}: error: {' '.join(str(e).split())}", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as e:  # the file system said no: a full disk, a permission, a folder under a file
+        where = f": {e.filename}" if e.filename else ""
+        print(f"{name}: error: {e.strerror or e}{where}", file=sys.stderr)
+        return EXIT_USAGE
+    except MemoryError:
+        print(f"{name}: error: out of memory: lower --size, --n-free, --k-total or --batch", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
-        print(f"csglab {args.command}: interrupted", file=sys.stderr)
+        print(f"{name}: interrupted", file=sys.stderr)
         return 130

@@ -367,8 +367,8 @@ def _read_camera_json(path: str | os.PathLike) -> Camera:
     p = _require_file(path)
     try:
         d = json.loads(p.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"camera file {p} is not valid JSON: {e}") from e
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"camera file {p} is not valid JSON: {e}") from None
     return Camera.from_dict(d, what=f"camera file {p}")
 
 

@@ -157,33 +157,31 @@ def markdown(table: pd.DataFrame, digits: int = 4) -> str:
 
 def add_parser(sub: Any) -> None:
     """``csglab evaluate``: the zoo over a folder of frames, resumable, with Table nyu_full beside."""
-    from csglab.cli import _configs, _positive, _size
+    from csglab import cliargs
 
     p = sub.add_parser("evaluate", help="run the zoo over a folder of frames and print Table nyu_full",
                        description=__doc__.splitlines()[0] + " Rows go to OUT/rows.jsonl (resumable), the "
                        "table to OUT/table.csv and OUT/table.md.")
     p.add_argument("--frames", metavar="DIR", type=Path, required=True, help="folder of frame folders")
-    p.add_argument("--configs", metavar="LIST", type=_configs, default="paper")
-    p.add_argument("--steps", metavar="S", type=_positive, default=200)
+    p.add_argument("--configs", metavar="LIST", type=cliargs.configs, default="paper")
+    p.add_argument("--steps", metavar="S", type=cliargs.positive, default=200)
     p.add_argument("--zoo", metavar="PATH", default=None, help="as for `ensemble` (default: the shipped zoo)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--size", metavar="HxW", type=_size, default=(120, 160))
-    p.add_argument("--n-free", metavar="N", type=_positive, default=250_000)
+    p.add_argument("--seed", metavar="SEED", type=cliargs.seed, default=0)
+    p.add_argument("--size", metavar="HxW", type=cliargs.size, default=(120, 160))
+    p.add_argument("--n-free", metavar="N", type=cliargs.positive, default=250_000)
     p.add_argument("--resume", action="store_true", help="go on with OUT/rows.jsonl")
     p.add_argument("--quiet", action="store_true")
-    p.add_argument("--out", metavar="DIR", type=Path, required=True)
+    p.add_argument("--out", metavar="DIR", type=cliargs.out_folder, required=True)
     p.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from csglab import cliargs
     from csglab.atomic import write_bytes
-    from csglab.cli import _configs, _zoo_arg
 
-    configs = _configs(args.configs) if isinstance(args.configs, str) else args.configs
-    zoo = _zoo_arg(args.zoo)
+    configs = cliargs.configs(args.configs) if isinstance(args.configs, str) else args.configs
+    zoo = cliargs.zoo(args.zoo)
     folders = frame_folders(args.frames)
-    if args.out.exists() and not args.out.is_dir():
-        raise ValueError(f"--out {args.out} exists and is not a folder")
     rows_path = args.out / "rows.jsonl"
     evaluate_frames(folders, rows_path, configs, args.steps, zoo, args.seed, args.size, args.n_free,
                     args.resume, progress=not args.quiet)

@@ -268,6 +268,12 @@ def load_checkpoint(path: str | os.PathLike, k_total: int | None = None, k_neg: 
             raise ValueError(
                 f"checkpoint {path} is a model for (k_total, k_neg, faces) = {got}, not {name}={want}; "
                 "one network is trained per (K_total, K−, faces)")
+    state = ckpt.get("state_dict")
+    bad = [k for k, v in (state or {}).items() if torch.is_tensor(v) and v.is_floating_point()
+           and not torch.isfinite(v).all()]
+    if bad:
+        raise ValueError(f"checkpoint {path} holds non-finite weights ({bad[0]}, and {len(bad) - 1} more): "
+                         "it cannot predict anything; retrain it")
     model = PrimitiveNet(*got, mode=mode, decoder_sizes=sizes)
     try:
         model.load_state_dict(ckpt["state_dict"])

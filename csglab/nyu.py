@@ -4,13 +4,14 @@ and its official train / test split (``splits.mat``)."""
 from __future__ import annotations
 
 import os
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from csglab.data import NYU_CAMERA, Camera, RGBDFrame, _require_file
 
-__all__ = ["load_nyu_mat", "nyu_split", "NYU_N_TRAIN", "NYU_N_TEST"]
+__all__ = ["load_nyu_mat", "nyu_frame_count", "nyu_split", "NYU_N_TRAIN", "NYU_N_TEST"]
 
 #: Sizes of the standard NYU Depth v2 labelled split (Silberman et al. 2012, ``splits.mat``).
 NYU_N_TRAIN, NYU_N_TEST = 795, 654
@@ -19,6 +20,29 @@ NYU_N_TRAIN, NYU_N_TEST = 795, 654
 def _h5_string(f: Any, ref: Any) -> str:
     arr = np.asarray(f[ref]).ravel()
     return "".join(chr(int(c)) for c in arr)
+
+
+def _open(path: str | os.PathLike) -> Any:
+    """The labelled ``.mat`` opened with h5py, or ValueError naming the file when it is missing, not HDF5
+    (MATLAB v7.3) or has no ``images`` / ``depths``."""
+    import h5py
+
+    p = _require_file(path)
+    try:
+        f = h5py.File(p, "r")
+    except OSError as e:  # h5py: "file signature not found" and the like
+        raise ValueError(f"{p} is not an NYU Depth v2 labelled .mat (HDF5 / MATLAB v7.3) file: {e}") from None
+    for key in ("images", "depths"):
+        if key not in f:
+            f.close()
+            raise ValueError(f"{p} is not an NYU Depth v2 labelled file (no {key!r} dataset)")
+    return f
+
+
+def nyu_frame_count(path: str | os.PathLike) -> int:
+    """How many frames the labelled ``.mat`` holds (1449 in the official file)."""
+    with _open(path) as f:
+        return int(f["images"].shape[0])
 
 
 def load_nyu_mat(
@@ -35,13 +59,8 @@ def load_nyu_mat(
     ``raw_depth=True`` reads ``rawDepths`` (with holes) instead. Instance ids enumerate
     the (class label, instance) pairs; ``classes`` maps them to NYU class names.
     """
-    import h5py
-
-    p = _require_file(path)
-    with h5py.File(p, "r") as f:
-        for key in ("images", "depths"):
-            if key not in f:
-                raise ValueError(f"{p} is not an NYU Depth v2 labelled file (no {key!r} dataset)")
+    p = Path(path)
+    with _open(p) as f:
         n = f["images"].shape[0]
         if not 0 <= index < n:
             raise ValueError(f"NYU index {index} out of range 0..{n - 1}")
@@ -90,7 +109,10 @@ def nyu_split(split: str, splits_mat_path: str | os.PathLike) -> np.ndarray:
 
     if split not in ("train", "test"):
         raise ValueError(f"split must be 'train' or 'test', got {split!r}")
-    m = loadmat(_require_file(splits_mat_path))
+    try:
+        m = loadmat(_require_file(splits_mat_path))
+    except (ValueError, TypeError, OSError) as e:
+        raise ValueError(f"{splits_mat_path} is not a MATLAB .mat file (NYU splits.mat): {e}") from None
     key = "trainNdxs" if split == "train" else "testNdxs"
     if key not in m:
         raise ValueError(f"{splits_mat_path} has no {key!r} (not an NYU splits.mat)")

@@ -23,7 +23,7 @@ from csglab.atomic import atomic_path
 from csglab.augment import Crop, ScenePool, augment_frame, random_crop, scene_pool, view_samples
 from csglab.data import Camera, RGBDFrame, cache_dir, load_frame_dir
 from csglab.net import prepare_input
-from csglab.nyu import load_nyu_mat, nyu_split
+from csglab.nyu import load_nyu_mat, nyu_frame_count, nyu_split
 from csglab.sampling import Samples
 
 __all__ = ["SceneSet", "load_scene_set"]
@@ -84,13 +84,10 @@ def _source_frames(source: str, n: int, size: tuple[int, int], split: str, nyu_m
     if source == "nyu":
         if nyu_mat is None:
             raise ValueError("source 'nyu' needs the path of nyu_depth_v2_labeled.mat (nyu_mat=...)")
-        import h5py
-
         if nyu_splits is not None:
             idx = nyu_split("train" if split == "train" else "test", nyu_splits)
         else:
-            with h5py.File(nyu_mat, "r") as f:
-                total = int(f["images"].shape[0])
+            total = nyu_frame_count(nyu_mat)
             idx = np.arange(total) if split == "train" else np.arange(total)[::-1]
         if len(idx) < n:
             raise ValueError(f"NYUv2 {split} has {len(idx)} frames, {n} asked for")

@@ -158,6 +158,9 @@ class TrainConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        if self.batch < 2:
+            raise ValueError(f"batch must be at least 2 (batch normalisation needs two images), "
+                             f"got {self.batch}")
         if self.scenes > MAX_SCENES:
             raise ValueError(f"scenes must be at most {MAX_SCENES:,} (each is rendered into the cache and "
                              f"held in memory), got {self.scenes:,}")
@@ -455,7 +458,11 @@ def _zoo_plan(folder: Path, config: TrainConfig) -> tuple[dict[str, Any] | None,
     else None; whether to resume its checkpoint; the config to train, whose ``minutes`` is what is left
     of the budget after the interrupted run's training time)."""
     if (folder / DONE).is_file():
-        return json.loads((folder / DONE).read_text()), False, config
+        try:
+            return json.loads((folder / DONE).read_text()), False, config
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise ValueError(f"{folder / DONE} is not valid JSON ({e}): delete it to train "
+                             f"{folder.name} again") from None
     ckpt_path = folder / CHECKPOINT_NAME
     resume = ckpt_path.is_file()
     if resume and config.minutes is not None:  # the budget spans interruptions

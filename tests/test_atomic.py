@@ -116,3 +116,18 @@ def test_cli_fit_killed_mid_way_leaves_the_old_complete_result(tmp_path):
         assert names == sorted(FIT_FILES), names
         now = {n: (out / n).read_bytes() for n in FIT_FILES}
         assert now == before or json.loads(now["metrics.json"])["steps"] == 400, "a mix of two results"
+    assert main(_fit_argv(out, 5)) == 0  # the next fit clears what the killed ones left beside the folder
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".run.lock", "run"]
+
+
+def test_a_temporary_file_left_by_a_killed_writer_is_cleared_by_the_next_write(tmp_path):
+    import os
+
+    from csglab.atomic import write_bytes
+
+    dead = tmp_path / ".x.json.4194305.abc.tmp"  # above Linux's largest pid: no such process
+    live = tmp_path / f".x.json.{os.getppid()}.abc.tmp"  # a writer that still runs: kept
+    dead.write_text("torn")
+    live.write_text("in flight")
+    write_bytes(tmp_path / "x.json", b"{}")
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([live.name, "x.json"])
