@@ -45,7 +45,8 @@ from csglab.primitives import SIGMA, Primitives, concat_sets, face_bias, indicat
 from csglab.render import Rendering, bounding_spheres, check_scorable, render
 from csglab.sampling import Normalisation, Samples, gt_normals
 
-__all__ = ["AUC_THRESHOLDS", "KEYS", "evaluate", "score", "aggregate", "absrel", "normal_angles", "auc",
+__all__ = ["AUC_THRESHOLDS", "KEYS", "DEPTH_BANDS", "evaluate", "error_breakdown", "score", "aggregate",
+           "absrel", "normal_angles", "auc",
            "seg_acc", "neg_per_pos", "misclassified"]
 
 AUC_THRESHOLDS = {"auc_50": 0.5, "auc_20": 0.2, "auc_10": 0.1, "auc_5": 0.05}
@@ -61,13 +62,59 @@ def absrel(frame: RGBDFrame, rendering: Rendering) -> float:
     return float(np.mean(np.abs(rendering.depth[frame.valid] - d) / d))
 
 
+def _angle_map(frame: RGBDFrame, rendering: Rendering) -> np.ndarray:
+    """(H, W) angle in degrees between rendered and GT normals; NaN where there is no valid GT normal."""
+    gt = frame.normals if frame.normals is not None else gt_normals(frame)
+    ok = frame.valid & (np.linalg.norm(gt, axis=-1) > 0.5)
+    cos = np.sum(rendering.normals.astype(np.float64) * gt, axis=-1)
+    return np.where(ok, np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))), np.nan)
+
+
 def normal_angles(frame: RGBDFrame, rendering: Rendering) -> np.ndarray:
     """Angles in degrees between rendered and GT normals at the valid pixels with a GT normal
     (a miss has n̂ = 0: 90°)."""
-    gt = frame.normals if frame.normals is not None else gt_normals(frame)
-    ok = frame.valid & (np.linalg.norm(gt, axis=-1) > 0.5)
-    cos = np.sum(rendering.normals[ok].astype(np.float64) * gt[ok], axis=-1)
-    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    a = _angle_map(frame, rendering)
+    return a[~np.isnan(a)]
+
+
+DEPTH_BANDS = (0.0, 1.5, 3.0, 4.5, np.inf)
+"""Depth bands (metres) of `error_breakdown`."""
+
+
+def error_breakdown(frame: RGBDFrame, rendering: Rendering, edge_ratio: float = 1.1, reach: int = 2
+                    ) -> list[dict]:
+    """Where a fit's AbsRel comes from: for groups of valid GT pixels — all; each depth band of
+    `DEPTH_BANDS`; ``depth edges`` (within ``reach`` pixels of a neighbour whose depth differs by more than
+    the factor ``edge_ratio``: occluding contours and thin structures); ``beside holes`` (within ``reach``
+    pixels of an invalid pixel); ``missed`` (the ray hits no primitive) — the share of the pixels, their
+    mean AbsRel, their share of the frame's summed error and their mean normal angle (°)."""
+    from scipy.ndimage import binary_dilation
+
+    check_scorable(frame, rendering)
+    v, d = frame.valid, frame.depth.astype(np.float64)
+    err = np.where(v, np.abs(rendering.depth - d) / np.where(v, d, 1.0), 0.0)
+    angle = _angle_map(frame, rendering)
+    jump = np.zeros_like(v)
+    for axis in (0, 1):
+        a, b = np.moveaxis(d, axis, 0)[1:], np.moveaxis(d, axis, 0)[:-1]
+        ok = np.moveaxis(v, axis, 0)[1:] & np.moveaxis(v, axis, 0)[:-1]
+        big = ok & (np.maximum(a, b) > edge_ratio * np.minimum(a, b))
+        j = np.moveaxis(jump, axis, 0)
+        j[1:] |= big
+        j[:-1] |= big
+    grow = np.ones((2 * reach + 1,) * 2, bool)
+    groups = {"all": v}
+    for lo, hi in zip(DEPTH_BANDS[:-1], DEPTH_BANDS[1:], strict=True):
+        name = f"depth {lo:g}–{hi:g} m" if np.isfinite(hi) else f"depth ≥ {lo:g} m"
+        groups[name] = v & (d >= lo) & (d < hi)
+    groups["depth edges"] = v & binary_dilation(jump, grow)
+    groups["beside holes"] = v & binary_dilation(~v, grow)
+    groups["missed"] = v & ~rendering.mask
+    total, n = err[v].sum(), v.sum()
+    return [{"group": name, "pixels": float(m.sum() / n), "absrel": float(err[m].mean()) if m.any() else None,
+             "error_share": float(err[m].sum() / total) if total > 0 else 0.0,
+             "normal_mean": float(np.nanmean(angle[m])) if (m & ~np.isnan(angle)).any() else None}
+            for name, m in groups.items()]
 
 
 def auc(distances: np.ndarray, tau: float) -> float:

@@ -237,3 +237,22 @@ def test_seg_acc_is_zero_when_the_rendering_misses_every_labelled_pixel():
     r = exact_rendering(frame)
     miss = Rendering(r.depth, r.normals, np.zeros_like(r.mask), r.faces, r.steps, CAM)
     assert seg_acc(frame, miss) == 0.0
+
+
+def test_error_breakdown_puts_the_error_where_it_is():
+    from csglab.metrics import error_breakdown
+
+    frame = box_frame(GT_BOXES)
+    r = exact_rendering(frame)
+    rows = {g["group"]: g for g in error_breakdown(frame, r)}
+    assert rows["all"]["absrel"] == 0.0 and rows["all"]["pixels"] == 1.0
+    assert sum(rows[k]["pixels"] for k in rows if k.startswith("depth") and "edges" not in k) == 1.0
+    assert rows["depth edges"]["pixels"] > 0  # the cube's outline against the wall and the floor
+    missed = r.mask & (frame.depth > 3.9)  # the rendering misses the back wall (at 4 m)
+    r2 = Rendering(np.where(missed, 0, r.depth), np.where(missed[..., None], 0, r.normals), r.mask & ~missed,
+                   r.faces, r.steps, CAM)
+    rows = {g["group"]: g for g in error_breakdown(frame, r2)}
+    assert rows["missed"]["absrel"] == 1.0 and rows["missed"]["error_share"] == pytest.approx(1.0)
+    assert rows["missed"]["pixels"] == pytest.approx(missed[frame.valid].mean())
+    assert rows["depth ≥ 4.5 m"]["error_share"] + rows["depth 3–4.5 m"]["error_share"] == pytest.approx(1.0)
+    assert rows["depth 1.5–3 m"]["absrel"] == 0.0
