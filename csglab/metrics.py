@@ -46,7 +46,7 @@ from csglab.render import Rendering, bounding_spheres, check_scorable, render
 from csglab.sampling import Normalisation, Samples, gt_normals
 
 __all__ = ["AUC_THRESHOLDS", "KEYS", "DEPTH_BANDS", "evaluate", "error_breakdown", "score", "aggregate",
-           "absrel", "normal_angles", "auc",
+           "absrel", "normal_angles", "auc", "oa_summary", "pool_summaries", "OA_BINS",
            "seg_acc", "neg_per_pos", "misclassified"]
 
 AUC_THRESHOLDS = {"auc_50": 0.5, "auc_20": 0.2, "auc_10": 0.1, "auc_5": 0.05}
@@ -225,6 +225,48 @@ def aggregate(distances: list[np.ndarray]) -> dict:
     return {**{key: auc(pooled, tau) for key, tau in AUC_THRESHOLDS.items()},
             "oa_mean": float(np.mean([d.mean() for d in frames])), "oa_median": float(np.median(pooled)),
             "n_frames": len(frames), "n_points": int(len(pooled))}
+
+
+OA_BINS = np.logspace(-4, 1, 97)
+"""Edges (metres) of `oa_summary`'s histogram: 96 log-spaced bins over 0.1 mm – 10 m (each 12.7 % wide),
+plus one bin below and one above."""
+
+
+def oa_summary(distances: np.ndarray) -> dict:
+    """What `pool_summaries` needs of one frame's d_OA (metres), in a few numbers instead of every point:
+    ``n``, ``auc_sums`` (Σ max(0, 1 − d/τ) per `AUC_THRESHOLDS` key), ``mean`` and ``hist`` (counts in
+    `OA_BINS`, with the under- and overflow bins first and last)."""
+    d = np.asarray(distances, dtype=np.float64).reshape(-1)
+    if len(d) == 0 or not np.isfinite(d).all():
+        raise ValueError("oa_summary needs a non-empty array of finite distances")
+    inside = (d >= OA_BINS[0]) & (d <= OA_BINS[-1])
+    hist = [int((d < OA_BINS[0]).sum()), *map(int, np.histogram(d[inside], OA_BINS)[0]),
+            int((d > OA_BINS[-1]).sum())]
+    sums = {k: float(np.maximum(0.0, 1.0 - d / t).sum()) for k, t in AUC_THRESHOLDS.items()}
+    return {"n": len(d), "auc_sums": sums,
+            "mean": float(d.mean()), "hist": hist}
+
+
+def pool_summaries(summaries: list[dict]) -> dict:
+    """`aggregate` from `oa_summary`s: the pooled AUCs and the mean of frame means are exact; the pooled
+    median is read off the summed histogram (geometric interpolation inside its bin, so within 12.7 %)."""
+    if not summaries:
+        raise ValueError("pool_summaries needs at least one frame's oa_summary")
+    n = sum(s["n"] for s in summaries)
+    hist = np.sum([s["hist"] for s in summaries], axis=0)
+    cum, half = np.cumsum(hist), n / 2
+    b = int(np.searchsorted(cum, half))
+    if b == 0:
+        median = float(OA_BINS[0])
+    elif b == len(hist) - 1:
+        median = float(OA_BINS[-1])
+    else:
+        lo, hi = OA_BINS[b - 1], OA_BINS[b]
+        t = (half - (cum[b - 1])) / max(hist[b], 1)
+        median = float(lo * (hi / lo) ** t)
+    return {**{k: sum(s["auc_sums"][k] for s in summaries) / n for k in AUC_THRESHOLDS},
+            "oa_mean": float(np.mean([s["mean"] for s in summaries])), "oa_median": median,
+            "n_frames": len(summaries), "n_points": int(n)}
 
 
 def misclassified(prims: Primitives | list[Primitives], samples: Samples, chunk: int = 65_536

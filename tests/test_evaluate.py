@@ -83,3 +83,70 @@ def test_bad_dataset_folders_are_one_line(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     assert main(["evaluate", "--frames", str(tmp_path / "empty"), *ARGS, "--out", str(tmp_path / "o")]) == 2
     assert "holds no frame folders" in capsys.readouterr().err
+
+
+def _model_rows(path):
+    rows = [r for r in ev.read_rows(path) if r["status"] == "model"]
+    for r in rows:
+        r.pop("frame_seconds")
+    return sorted(rows, key=lambda r: (r["frame"], r["config"]))
+
+
+def test_tables_figure_and_pooled_oa(dataset, tmp_path):
+    from csglab.metrics import pool_summaries
+
+    out = tmp_path / "eval"
+    assert main(["evaluate", "--frames", str(dataset), *ARGS, "--out", str(out)]) == 0
+    rows = ev.read_rows(out / "rows.jsonl")
+    auc = ev.summary_table(rows, "auc_nyu")
+    assert list(auc.columns[:3]) == ["k_total", "k_neg", "frames"] and "paper_auc_5" in auc
+    assert auc.loc["pos+neg R→S", "paper_oa_mean"] == 0.125
+    chosen = [r["oa"] for r in rows if r["status"] == "model" and r["r2s"]]
+    assert auc.loc["pos+neg R→S", "auc_10"] == pytest.approx(pool_summaries(chosen)["auc_10"])
+    assert 0 <= auc.auc_5.min() <= auc.auc_50.max() <= 1
+    assert (out / "auc.md").read_text().startswith("| method |")
+    assert (out / "figure.png").read_bytes()[:4] == b"\x89PNG"
+    with pytest.raises(ValueError, match="table must be one of"):
+        ev.summary_table(rows, "bogus")
+
+
+def test_nyu_mat_source_with_split_and_indices(tmp_path):
+    from scipy.io import savemat
+    from test_data import _fake_nyu
+
+    _fake_nyu(tmp_path / "nyu.mat", n=4, h=480, w=640)
+    savemat(tmp_path / "splits.mat", {"trainNdxs": np.array([[1], [2]]), "testNdxs": np.array([[3], [4]])})
+    with pytest.raises(ValueError, match="testNdxs has 2 indices"):  # the fake split is not NYUv2's 654
+        ev.nyu_frames(tmp_path / "nyu.mat", tmp_path / "splits.mat", "test")
+    frames = ev.nyu_frames(tmp_path / "nyu.mat", indices=[1, 3])
+    assert [f.name for f in frames] == ["nyu_0001", "nyu_0003"]
+    assert ev.parse_indices("0:4:2,7") == [0, 2, 7]
+    for bad in ("a", "1:2:0", "-1", "3:1"):
+        with pytest.raises(ValueError, match="--indices"):
+            ev.parse_indices(bad)
+    with pytest.raises(ValueError, match="beyond the 4 frames"):
+        ev.nyu_frames(tmp_path / "nyu.mat", indices=[9])
+
+    out = tmp_path / "eval"
+    assert main(["evaluate", "--nyu-mat", str(tmp_path / "nyu.mat"), "--indices", "1,3", *ARGS,
+                 "--out", str(out)]) == 0
+    rows = ev.read_rows(out / "rows.jsonl")
+    assert {r["frame"] for r in rows} == {"nyu_0001", "nyu_0003"}
+    assert all(r["status"] == "model" for r in rows)
+    assert main(["evaluate", "--nyu-mat", str(tmp_path / "nyu.mat"), "--frames", str(tmp_path), *ARGS,
+                 "--out", str(tmp_path / "o2")]) == 2
+
+
+def test_two_torchrun_processes_give_the_rows_of_one(dataset, tmp_path):
+    import subprocess
+    import sys
+
+    shutil.rmtree(dataset / "zero_depth")
+    one, two = tmp_path / "one", tmp_path / "two"
+    assert main(["evaluate", "--frames", str(dataset), *ARGS, "--threads", "1", "--out", str(one)]) == 0
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2", "-m",
+           "csglab", "evaluate", "--frames", str(dataset), *ARGS, "--out", str(two)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert _model_rows(two / "rows.jsonl") == _model_rows(one / "rows.jsonl")
+    assert (two / "table.md").read_text() == (one / "table.md").read_text()

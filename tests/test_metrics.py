@@ -256,3 +256,16 @@ def test_error_breakdown_puts_the_error_where_it_is():
     assert rows["missed"]["pixels"] == pytest.approx(missed[frame.valid].mean())
     assert rows["depth ≥ 4.5 m"]["error_share"] + rows["depth 3–4.5 m"]["error_share"] == pytest.approx(1.0)
     assert rows["depth 1.5–3 m"]["absrel"] == 0.0
+
+
+def test_pooled_summaries_equal_aggregate_of_the_points():
+    from csglab.metrics import aggregate, oa_summary, pool_summaries
+
+    rng = np.random.default_rng(0)
+    frames = [rng.lognormal(-3, 1.2, n) for n in (500, 1200, 80)] + [np.array([0.0, 0.0, 20.0])]
+    exact, pooled = aggregate(frames), pool_summaries([oa_summary(d) for d in frames])
+    for k in ("auc_50", "auc_20", "auc_10", "auc_5", "oa_mean", "n_frames", "n_points"):
+        assert pooled[k] == pytest.approx(exact[k], rel=1e-12)
+    assert abs(np.log(pooled["oa_median"] / exact["oa_median"])) < np.log(1.127)
+    with pytest.raises(ValueError, match="finite"):
+        oa_summary(np.array([np.nan]))
