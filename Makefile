@@ -16,7 +16,8 @@ TEST_ENV := CSGLAB_QUICK=1 $(FULL_ENV)
 
 .PHONY: lab test test-full unit notebooks lint bench clean zoo demo gltf-validator
 
-$(STAMP): pyproject.toml
+# the C kernels are built by pip install (setup.py): a changed source rebuilds them
+$(STAMP): pyproject.toml setup.py $(wildcard csglab/kernels/*.c csglab/kernels/*.h)
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
@@ -73,4 +74,4 @@ zoo: $(STAMP)
 		--out "$${CSGLAB_CACHE:-$$HOME/.cache/csglab}/zoo_shared" $(if $(ZOO_STEPS),--steps $(ZOO_STEPS),)
 
 clean:
-	rm -rf $(VENV) .pytest_cache
+	rm -rf $(VENV) .pytest_cache build csglab/_kernel_*.so

@@ -23,7 +23,7 @@ Kluger's distance follows `csglab.oa._kluger_oa` point by point: the segment to 
 clipped to every sharp polytope, the primitives are visited farthest exit first while their exit can
 still raise d_OA, a clipped piece that the sharp bounds of the other primitives show off the CSG surface
 (buried or carved away throughout) is skipped, and Newton's method from its ends finds the crossings.
-Built once by `csglab._cscan.compile_kernel`.
+Built at install time and loaded by `csglab.ckernels`.
 """
 
 from __future__ import annotations
@@ -31,25 +31,21 @@ from __future__ import annotations
 import ctypes
 import functools
 import math
-from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 import torch
 
-from csglab._cscan import compile_kernel, ptr
+from csglab import ckernels
+from csglab._cscan import ptr
 from csglab.primitives import Primitives, face_bias
-
-SOURCE = (Path(__file__).parent / "kernels" / "metrics.c").read_text()
-"""The kernel's C source (``csglab/kernels/metrics.c``)."""
 
 
 @functools.cache
 def load() -> ctypes.CDLL | None:
-    """The compiled kernels, built on first use; None where that is impossible (no compiler, a failed
-    build, or ``CSGLAB_NO_CKERNEL=1``)."""
-    return compile_kernel(SOURCE, "csg_metrics", ("csg_sdf", "tree_build", "grid_build", "mesh_distance",
-                                                 "kluger"))
+    """The compiled kernels (`csglab.ckernels.load`); None where they were not built (no compiler), were
+    built for another CPU, or with ``CSGLAB_NO_CKERNEL=1``."""
+    return ckernels.load("metrics")
 
 
 class Polytopes(NamedTuple):

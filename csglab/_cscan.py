@@ -9,91 +9,26 @@ over its guidance points and the guidance point nearest to its centre. Nothing i
 (point, primitive) pair, which is what makes it fast: the dense (N, K, f) tensors of the
 autograd reference never exist.
 
-The source, ``csglab/kernels/scan.c``, is compiled once with the system C compiler (``cc -O3 -march=native
--fopenmp -Wall -Wextra``) into ``csglab.data.cache_dir()/kernels``, keyed by the source and this CPU's model
-and flags, and loaded with ctypes. Where there is no compiler, `load()`
-returns None and the losses use the equivalent chunked torch scan instead.
+The source, ``csglab/kernels/scan.c``, is built when csglab is installed and loaded by `csglab.ckernels`.
+Where it was not built (no compiler) or was built for another CPU, `load()` returns None and the losses use
+the equivalent chunked torch scan instead.
 """
 
 from __future__ import annotations
 
 import ctypes
-import hashlib
-import os
-import shutil
-import subprocess
-import tempfile
+import functools
 from collections.abc import Sequence
-from pathlib import Path
 
 import torch
 
-SOURCE = (Path(__file__).parent / "kernels" / "scan.c").read_text()
-"""The kernel's C source (``csglab/kernels/scan.c``)."""
-
-_LIB: ctypes.CDLL | None | bool = False  # False: not tried yet
+from csglab import ckernels
 
 
-def _build(source: str, out: Path) -> None:
-    cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
-    if cc is None:
-        raise OSError("no C compiler")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory() as tmp:
-        src, obj, so = Path(tmp) / "kernel.c", Path(tmp) / "kernel.o", Path(tmp) / "kernel.so"
-        src.write_text(source)
-        # -ffast-math only when compiling (vectorised logf from glibc's libmvec; the source uses
-        # FLT_MAX, never inf, and clamps exp's argument, so finite-math is safe); linking without it
-        # keeps crtfastmath (which would flush denormals process-wide) out of the library.
-        subprocess.run([cc, "-O3", "-march=native", "-ffast-math", "-fopenmp", "-Wall", "-Wextra",
-                        "-fPIC", "-c", str(src), "-o", str(obj)],
-                       check=True, capture_output=True, timeout=120)
-        subprocess.run([cc, "-shared", "-fopenmp", str(obj), "-o", str(so), "-lm"],
-                       check=True, capture_output=True, timeout=120)
-        os.replace(so, out)  # atomic: concurrent builders never see a half-written library
-
-
-def _cpu_id() -> str:
-    """The CPU's model name and instruction-set flags (Linux), part of a build's cache key: a
-    ``-march=native`` library is never loaded on a CPU it was not built for, even from a shared cache."""
-    try:
-        info = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return ""
-    keep = [line for line in info.splitlines() if line.startswith(("model name", "flags", "Features"))]
-    return "\n".join(dict.fromkeys(keep))
-
-
-def compile_kernel(source: str, name: str, functions: tuple[str, ...]) -> ctypes.CDLL | None:
-    """Compile C ``source`` once (``cc -O3 -march=native -fopenmp -Wall -Wextra``) into
-    ``csglab.data.cache_dir()/kernels/{name}_{hash}.so`` and load it, each of ``functions`` returning
-    int; None where that is impossible (no compiler, a failed build, or ``CSGLAB_NO_CKERNEL=1``).
-    Shared by every C kernel of the package (this scan, `csglab.render`'s tracer)."""
-    if os.environ.get("CSGLAB_NO_CKERNEL") == "1":
-        return None
-    from csglab.data import cache_dir
-
-    key = source + os.uname().machine + os.uname().nodename + _cpu_id()
-    tag = hashlib.sha1(key.encode()).hexdigest()[:12]
-    path = cache_dir() / "kernels" / f"{name}_{tag}.so"
-    try:
-        if not path.exists():
-            _build(source, path)
-        lib = ctypes.CDLL(str(path))
-    except (OSError, subprocess.SubprocessError):
-        return None
-    for fn in functions:
-        getattr(lib, fn).restype = ctypes.c_int
-    return lib
-
-
+@functools.cache
 def load() -> ctypes.CDLL | None:
-    """The compiled scan kernel, building it on first use; None where that is impossible
-    (no compiler, a failed build, or ``CSGLAB_NO_CKERNEL=1``)."""
-    global _LIB
-    if _LIB is False:
-        _LIB = compile_kernel(SOURCE, "csg_scan", ("csg_scan", "csg_epoch"))
-    return _LIB  # type: ignore[return-value]
+    """The scan kernel's library (`csglab.ckernels.load`); None where it is not available."""
+    return ckernels.load("scan")
 
 
 def ptr(t: torch.Tensor) -> ctypes.c_void_p:

@@ -19,7 +19,7 @@ skipping what cannot attain a min leaves the value as it is. The hit is refined 
 halvings of its last step; there the normal is ∇sdf = ±Σ_i softmax(δh)_i n_i of the answering
 primitive, normalised, and the face-label triple that of `csglab.csg.face_triples`.
 
-Built once by `csglab._cscan.compile_kernel`; `load()` is None where there is no compiler (or with
+Built at install time and loaded by `csglab.ckernels`; `load()` is None where there is no compiler (or with
 ``CSGLAB_NO_CKERNEL=1``) and `csglab.render` then uses its torch tracer.
 """
 
@@ -27,23 +27,20 @@ from __future__ import annotations
 
 import ctypes
 import functools
-from pathlib import Path
 
 import torch
 from torch import Tensor
 
-from csglab._cscan import compile_kernel, ptr
+from csglab import ckernels
+from csglab._cscan import ptr
 from csglab.csg import CSGEvaluator
-
-SOURCE = (Path(__file__).parent / "kernels" / "trace.c").read_text()
-"""The kernel's C source (``csglab/kernels/trace.c``)."""
 
 
 @functools.cache
 def load() -> ctypes.CDLL | None:
-    """The compiled tracer, built on first use; None where that is impossible (no compiler, a failed
-    build, or ``CSGLAB_NO_CKERNEL=1``)."""
-    return compile_kernel(SOURCE, "csg_trace", ("csg_trace",))
+    """The compiled tracer (`csglab.ckernels.load`); None where they were not built (no compiler), were
+    built for another CPU, or with ``CSGLAB_NO_CKERNEL=1``."""
+    return ckernels.load("trace")
 
 
 def trace(ev: CSGEvaluator, origin: Tensor, dirs: Tensor, centres: Tensor, radii: Tensor, min_step: float,

@@ -23,6 +23,7 @@ import json
 import math
 import numbers
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -46,6 +47,7 @@ __all__ = [
     "real_rgbd_dir",
     "load_real_frame",
     "REAL_SAMPLES",
+    "sample_dataset",
     "cache_dir",
     "parse_size",
 ]
@@ -501,6 +503,21 @@ def list_samples() -> list[str]:
     if not root.is_dir():
         return []
     return sorted(p.name for p in root.iterdir() if (p / "camera.json").is_file())
+
+
+def sample_dataset(names: Sequence[str], dest: str | os.PathLike) -> Path:
+    """A dataset folder ``dest/<name>`` of shipped frames (symbolic links into ``data_samples/``), the layout
+    ``csglab evaluate --frames`` reads; ValueError for a name that is not a sample."""
+    known = set(list_samples())
+    for name in names:
+        if name not in known:
+            raise ValueError(f"unknown sample name {name!r}")
+    dest = Path(dest)
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in names:
+        if not (dest / name).exists():
+            (dest / name).symlink_to(samples_dir().resolve() / name, target_is_directory=True)
+    return dest
 
 
 def load_sample(name: str) -> RGBDFrame:

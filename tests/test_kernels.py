@@ -13,15 +13,40 @@ PACKAGE = Path(__file__).resolve().parent.parent / "csglab"
 KERNELS = sorted((PACKAGE / "kernels").glob("*.c"))
 
 
-def test_kernel_sources_are_files_read_by_their_bindings():
-    from csglab import _cmetrics, _cscan, _ctrace
+def test_kernel_sources_are_files_built_by_setup_py():
+    from csglab import ckernels
 
-    assert {p.name for p in KERNELS} == {"scan.c", "metrics.c", "trace.c"}
-    for mod, name in ((_cscan, "scan.c"), (_cmetrics, "metrics.c"), (_ctrace, "trace.c")):
-        assert mod.SOURCE == (PACKAGE / "kernels" / name).read_text()
-        assert mod.SOURCE.startswith(f"/* csglab/kernels/{name}:")  # says what it computes and its reference
-    for py in PACKAGE.glob("*.py"):
+    assert {p.stem for p in KERNELS} == set(ckernels.KERNELS) == {"scan", "metrics", "trace"}
+    for source in KERNELS:  # each says what it computes and its reference
+        assert source.read_text().startswith(f"/* csglab/kernels/{source.name}:")
+    for py in [*PACKAGE.glob("*.py"), PACKAGE.parent / "setup.py"]:
         assert "#include <" not in py.read_text(), f"{py.name} holds C source"
+
+
+@pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler")
+def test_pip_install_built_every_kernel_for_this_cpu():
+    from csglab import ckernels
+
+    for name in ckernels.KERNELS:
+        path = ckernels.library_path(name)
+        assert path is not None and path.parent == PACKAGE, f"{name} was not built by pip install -e ."
+        assert ckernels.load(name) is not None
+
+
+def test_a_library_built_for_another_cpu_is_not_loaded(monkeypatch):
+    from csglab import ckernels
+
+    if ckernels.library_path("scan") is None:
+        pytest.skip("the kernels were not built")
+    monkeypatch.setattr(ckernels, "cpu_tag", lambda: "another-cpu")
+    monkeypatch.setattr(ckernels, "_WARNED", set())
+    with pytest.warns(RuntimeWarning, match="was built for another CPU"):
+        assert ckernels.load("scan") is None
+    monkeypatch.setattr(ckernels, "library_path", lambda name: None)
+    with pytest.warns(RuntimeWarning, match="was not built"):
+        assert ckernels.load("metrics") is None
+    monkeypatch.setenv("CSGLAB_NO_CKERNEL", "1")
+    assert ckernels.load("trace") is None
 
 
 @pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler")

@@ -172,13 +172,22 @@ def test_c_tracer_renders_batches_set_by_set(backend):
 
 
 @pytest.mark.parametrize("backend", ["c"], indirect=True)
-@pytest.mark.parametrize("var, value", [("CC", "/nonexistent/cc"), ("CSGLAB_NO_CKERNEL", "1")])
-def test_without_a_compiler_render_falls_back_to_torch(backend, monkeypatch, tmp_path, var, value):
-    monkeypatch.setenv("CSGLAB_CACHE", str(tmp_path))  # no kernel built before
-    monkeypatch.setenv(var, value)
+@pytest.mark.parametrize("why", ["not built", "CSGLAB_NO_CKERNEL=1"])
+def test_without_the_c_kernel_render_falls_back_to_torch(backend, monkeypatch, why):
+    from csglab import ckernels
+
+    if why == "not built":
+        monkeypatch.setattr(ckernels, "library_path", lambda name: None)
+        monkeypatch.setattr(ckernels, "_WARNED", set())
+    else:
+        monkeypatch.setenv("CSGLAB_NO_CKERNEL", "1")
     _ctrace.load.cache_clear()
     try:
-        assert _ctrace.load() is None
+        if why == "not built":
+            with pytest.warns(RuntimeWarning, match="using the slower torch path"):
+                assert _ctrace.load() is None
+        else:
+            assert _ctrace.load() is None
         r = render(wall(2.0), CAM)
         assert r.mask.all()
         np.testing.assert_allclose(r.depth, 2.0, atol=1e-3)

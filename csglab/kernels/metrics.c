@@ -6,6 +6,7 @@
 #include <stdint.h>
 #include <stdlib.h>
 #include <omp.h>
+#include "build_cpu.h"
 
 #define LANES 8     /* points per block of the batched evaluation (one AVX-512 vector of doubles) */
 #define EMPTY 1e150 /* an empty box is (EMPTY, -EMPTY): ~1e300 from any point, still finite */

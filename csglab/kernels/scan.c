@@ -7,6 +7,7 @@
 #include <stdint.h>
 #include <stdlib.h>
 #include <omp.h>
+#include "build_cpu.h"
 #if defined(__SSE__)
 #include <xmmintrin.h>  /* flush denormals to zero inside the kernel only (they are ~100x slower) */
 #define FTZ_ON() unsigned int csr_saved = _mm_getcsr(); _mm_setcsr(csr_saved | 0x8040)

@@ -6,6 +6,7 @@
 #include <stdint.h>
 #include <stdlib.h>
 #include <omp.h>
+#include "build_cpu.h"
 
 /* One primitive set seen from the ray origin o. Along a ray o + t d the halfspace of face i of
    primitive k is h_ik(t) = a[j] + t s[j], j = i Kp + k (face-major, Kp = K rounded up to 16):
