@@ -3,6 +3,7 @@ every csglab module within the house limit of 600 lines."""
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -23,7 +24,10 @@ def test_kernel_sources_are_files_built_by_setup_py():
         assert "#include <" not in py.read_text(), f"{py.name} holds C source"
 
 
-@pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler")
+NO_COMPILER = (shutil.which("cc") is None and shutil.which("gcc") is None) or os.environ.get("CC") == "false"
+
+
+@pytest.mark.skipif(NO_COMPILER, reason="no C compiler (or CC=false): the kit runs its torch path")
 def test_pip_install_built_every_kernel_for_this_cpu():
     from csglab import ckernels
 

@@ -74,6 +74,10 @@ def test_upload_round_trip():
     ("no_rgb", "no RGB image was uploaded"),
     ("rgb_garbage", "RGB file is not an image"),
     ("depth_jpeg", "depth file must be a PNG"),
+    ("depth_zero", "has no valid pixel"),
+    ("depth_scale_metres", "is outside 0.05–100.0 m"),
+    ("width_inf", "width must be a finite number"),
+    ("truncated_rgb", "is not an image that can be read"),
 ])
 def test_bad_uploads_give_clear_messages(case, message):
     rgb, depth, cam = _bytes("rgb.png"), _bytes("depth.png"), _bytes("camera.json")
@@ -94,6 +98,14 @@ def test_bad_uploads_give_clear_messages(case, message):
         buf = io.BytesIO()
         Image.fromarray((d16 // 256).astype(np.uint8)).save(buf, format="JPEG")
         depth = buf.getvalue()
+    elif case == "depth_zero":
+        depth = _png(np.zeros_like(d16))
+    elif case == "depth_scale_metres":  # millimetres declared as metres: a 2 km room
+        cam = json.dumps(json.loads(cam) | {"depth_scale": 1}).encode()
+    elif case == "width_inf":
+        cam = cam.replace(b'"width": ', b'"width": 1e999, "w": ')
+    elif case == "truncated_rgb":
+        rgb = rgb[: len(rgb) // 2]
     with pytest.raises(ValueError, match=message):
         frame_from_uploads(rgb, depth, cam)
 
