@@ -99,13 +99,14 @@ def out_folder(text: str) -> Path:
     path = Path(text)
     if path.exists() and not path.is_dir():
         raise argparse.ArgumentTypeError(f"{path} exists and is not a folder")
-    parent = path
+    parent = path.parent  # where a result's staging folder goes, or the first folder to be made
     while not parent.exists():
         parent = parent.parent
     if not parent.is_dir():
         raise argparse.ArgumentTypeError(f"{path} lies under {parent}, which is a file, not a folder")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise argparse.ArgumentTypeError(f"{parent} is not writable, so {path} cannot be written")
+    for folder in (parent, path) if path.exists() else (parent,):
+        if not os.access(folder, os.W_OK | os.X_OK):
+            raise argparse.ArgumentTypeError(f"{folder} is not writable, so {path} cannot be written")
     return path
 
 

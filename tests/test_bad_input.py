@@ -230,6 +230,21 @@ def test_bad_input_is_one_line_naming_the_problem(case, argv, fragment, status, 
     assert not out.exists(), "a refused run left its --out folder"
 
 
+@pytest.mark.parametrize("existing", [False, True])
+def test_an_out_folder_that_cannot_be_written_is_refused_before_any_work(files, capsys, monkeypatch, tmp_path,
+                                                                         existing):
+    """The read-only case for root too (root may write anywhere): os.access says no for one folder."""
+    read_only = tmp_path / "shared"
+    out = read_only / "results" if existing else read_only / "new" / "run"
+    out.mkdir(parents=True) if existing else read_only.mkdir()
+    denied = out if existing else read_only
+    real = os.access
+    monkeypatch.setattr(os, "access", lambda p, mode: Path(p) != denied and real(p, mode))
+    code, err = run_case([*FIT, "--out", str(out)], files, capsys)
+    assert code == 2 and f"{denied} is not writable" in err and err.count("\n") == 1
+    assert sorted(p.name for p in read_only.rglob("*")) == (["results"] if existing else [])
+
+
 if __name__ == "__main__":  # the table of cases for a note: case | exit status | message
     import contextlib
     import io
