@@ -219,6 +219,10 @@ def run_fit(args: argparse.Namespace) -> int:
     Primitives.random(args.k_total, args.k_neg, args.faces)  # validates the counts before any work
     t_start = time.perf_counter()
     out = _check_out(args, FIT_FILES)
+    if args.checkpoint:  # a missing, corrupt or mismatched checkpoint is refused before any work
+        from csglab.net import load_checkpoint
+
+        load_checkpoint(args.checkpoint, args.k_total, args.k_neg, args.faces)
     frame, source = _load_frame(args)
     device = torch.device(args.device)
     samples = make_samples(frame, n_free=args.n_free, seed=args.seed)
