@@ -76,7 +76,7 @@ def test_errors():
     bad = dataclasses.replace(s, labels=s.labels.clone(), kind=s.kind.clone())
     bad.kind[:10] = 0
     bad.labels[:10] = math.nan  # NaN labels on surface samples only
-    with pytest.raises(ValueError, match=r"'surface'.*step 0"):
+    with pytest.raises(ValueError, match=r"'(surface|sample)'.*step 0"):  # torch path: 'sample'
         polish(p, bad, steps=5, fraction=1.0, progress=False)
     with pytest.raises(ValueError, match="batch"):
         polish(p, [s, s], steps=2)
