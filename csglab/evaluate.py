@@ -35,7 +35,8 @@ from csglab.data import RGBDFrame
 from csglab.ensemble import PAPER_ZOO, Config, ensemble
 
 __all__ = ["PAPER_NYU_FULL", "PAPER_AUC_NYU", "FrameSource", "frame_folders", "nyu_frames", "parse_indices",
-           "evaluate_frames", "read_rows", "summary_table", "markdown", "evaluate_figure", "add_parser"]
+           "evaluate_frames", "read_rows", "summary_table", "negatives_table", "markdown", "evaluate_figure",
+           "add_parser"]
 
 PAPER_NYU_FULL: dict[str, tuple[float, ...]] = {
     "12:0": (0.0622, 34.4, 26.3, 0.651), "12:4": (0.0597, 34.5, 26.3, 0.68),
@@ -254,6 +255,32 @@ def summary_table(rows: list[dict[str, Any]], table: str = "nyu_full") -> pd.Dat
     return result.set_index("method")
 
 
+PAIRS = ((12, 4), (24, 8), (36, 12))
+"""(K_total, K−) with the paper's lowest AbsRel at each K_total (Table nyu_full)."""
+
+
+def negatives_table(rows: list[dict[str, Any]], pairs: Sequence[tuple[int, int]] = PAIRS) -> pd.DataFrame:
+    """Per frame: AbsRel of (K, K−) and of (K, 0) for each of ``pairs`` (the paper's best K− at each K_total),
+    their difference (negative: the negatives help) and the configuration R→S chose; a last row ``mean``
+    (and how many frames each pair's negatives helped on, in ``better_on``)."""
+    df = pd.DataFrame([r for r in rows if r.get("status") == "model"])
+    if df.empty:
+        raise ValueError("no evaluated frames in these rows")
+    absrel = df.pivot_table(index="frame", columns="config", values="absrel")
+    out = pd.DataFrame(index=absrel.index)
+    better = {}
+    for k, n in pairs:
+        if f"{k}:{n}" in absrel and f"{k}:0" in absrel:
+            delta = absrel[f"{k}:{n}"] - absrel[f"{k}:0"]
+            out[f"{k}:0"], out[f"{k}:{n}"], out[f"Δ {k}:{n}"] = absrel[f"{k}:0"], absrel[f"{k}:{n}"], delta
+            better[f"Δ {k}:{n}"] = int((delta < 0).sum())
+    out["r2s_choice"] = df[df.r2s].set_index("frame").config
+    mean = out.drop(columns="r2s_choice").mean()
+    out.loc["mean"] = {**mean.to_dict(), "r2s_choice": f"{(df[df.r2s].k_neg > 0).mean():.0%} with K− > 0"}
+    out.loc["better_on"] = {c: better.get(c, np.nan) for c in out.columns}
+    return out
+
+
 def markdown(table: pd.DataFrame, digits: int = 4) -> str:
     """A table as GitHub Markdown (numbers rounded to ``digits``; NaN as a dash)."""
     def cell(v: Any) -> str:
@@ -379,6 +406,7 @@ def run(args: argparse.Namespace) -> int:
     tables = {"table": summary_table(rows)}
     if not args.no_oa:
         tables["auc"] = summary_table(rows, "auc_nyu")
+    tables["negatives"] = negatives_table(rows)
     for name, t in tables.items():
         write_bytes(args.out / f"{name}.csv", t.to_csv().encode())
         write_bytes(args.out / f"{name}.md", markdown(t).encode())

@@ -106,6 +106,11 @@ def test_tables_figure_and_pooled_oa(dataset, tmp_path):
     assert 0 <= auc.auc_5.min() <= auc.auc_50.max() <= 1
     assert (out / "auc.md").read_text().startswith("| method |")
     assert (out / "figure.png").read_bytes()[:4] == b"\x89PNG"
+    neg = ev.negatives_table(rows, pairs=((4, 1),))
+    assert list(neg.index) == ["room_001", "tum_fr2_desk", "mean", "better_on"]
+    room = neg.loc["room_001"]
+    assert room["Δ 4:1"] == pytest.approx(room["4:1"] - room["4:0"])
+    assert (out / "negatives.md").is_file()
     with pytest.raises(ValueError, match="table must be one of"):
         ev.summary_table(rows, "bogus")
 
