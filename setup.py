@@ -16,10 +16,19 @@ _spec.loader.exec_module(ckernels)
 
 
 class BuildKernels(build_ext):
-    """build_ext for ctypes libraries: no ``PyInit_`` symbol to export."""
+    """build_ext for ctypes libraries: no ``PyInit_`` symbol to export, and none of Python's own CFLAGS that
+    change the code (``-g``, ``-fwrapv``: signed overflow defined, which blocks some vectorisation), so the
+    kernels compile exactly as ``cc -O3 -march=native -ffast-math -fopenmp -Wall -Wextra -fPIC``."""
 
     def get_export_symbols(self, ext):
         return []
+
+    def build_extensions(self):
+        for attr in ("compiler_so", "compiler"):
+            if hasattr(self.compiler, attr):
+                flags = [f for f in getattr(self.compiler, attr) if f not in ("-g", "-fwrapv")]
+                setattr(self.compiler, attr, flags)
+        super().build_extensions()
 
 
 # -ffast-math only when compiling (vectorised logf from glibc's libmvec; the sources use FLT_MAX, never inf,
