@@ -332,8 +332,8 @@ def add_parser(sub: Any) -> None:
 
     p = sub.add_parser("evaluate", help="run the zoo over a dataset and print Tables nyu_full and auc_NYU",
                        description=__doc__.splitlines()[0] + " " + __doc__.splitlines()[1] + " Rows go to "
-                       "OUT/rows.jsonl (resumable), the tables to OUT/table.{csv,md}, OUT/auc.{csv,md} and "
-                       "the figure to OUT/figure.png. Under torchrun --nproc-per-node N the frames are "
+                       "OUT/rows.jsonl (resumable), the tables to OUT/table.{csv,md}, OUT/auc.{csv,md}, "
+                       "OUT/negatives.{csv,md} and the figure to OUT/figure.png. Under torchrun --nproc-per-node N the frames are "
                        "shared among the N processes.")
     src = p.add_argument_group("frames (either --frames, or --nyu-mat with --nyu-splits)")
     src.add_argument("--frames", metavar="DIR", type=Path, help="folder of frame folders")
@@ -348,17 +348,20 @@ def add_parser(sub: Any) -> None:
                    help="K_total:K− items, comma-separated, or 'paper' (the paper's 18, default) or 'pos'")
     p.add_argument("--steps", metavar="S", type=cliargs.positive, default=200, help="polishing steps (200)")
     p.add_argument("--zoo", metavar="PATH", default=None, help="as for `ensemble` (default: the shipped zoo)")
-    p.add_argument("--seed", metavar="SEED", type=cliargs.seed, default=0)
+    p.add_argument("--seed", metavar="SEED", type=cliargs.seed, default=0,
+                   help="seed of the starts and the sampling (default 0)")
     p.add_argument("--size", metavar="HxW", type=cliargs.size, default=(120, 160),
                    help="fitting size, height first (default 120x160)")
-    p.add_argument("--n-free", metavar="N", type=cliargs.positive, default=250_000)
+    p.add_argument("--n-free", metavar="N", type=cliargs.positive, default=250_000,
+                   help="free-space samples drawn per frame (default 250000)")
     p.add_argument("--no-oa", action="store_true", help="skip the occlusion-aware distances (no auc_NYU)")
     p.add_argument("--threads", metavar="N", type=cliargs.threads, default=None,
                    help="CPU threads per process (default: the cores shared among torchrun's local "
                         "processes)")
     p.add_argument("--resume", action="store_true", help="go on with OUT/rows.jsonl")
     p.add_argument("--quiet", action="store_true", help="no progress bar, no table printed")
-    p.add_argument("--out", metavar="DIR", type=cliargs.out_folder, required=True)
+    p.add_argument("--out", metavar="DIR", type=cliargs.out_folder, required=True,
+                   help="output folder: rows.jsonl, the tables, figure.png")
     p.set_defaults(run=run)
 
 
