@@ -333,8 +333,8 @@ def add_parser(sub: Any) -> None:
     p = sub.add_parser("evaluate", help="run the zoo over a dataset and print Tables nyu_full and auc_NYU",
                        description=__doc__.splitlines()[0] + " " + __doc__.splitlines()[1] + " Rows go to "
                        "OUT/rows.jsonl (resumable), the tables to OUT/table.{csv,md}, OUT/auc.{csv,md}, "
-                       "OUT/negatives.{csv,md} and the figure to OUT/figure.png. Under torchrun --nproc-per-node N the frames are "
-                       "shared among the N processes.")
+                       "OUT/negatives.{csv,md} and the figure to OUT/figure.png. Under torchrun "
+                       "--nproc-per-node N the frames are shared among the N processes.")
     src = p.add_argument_group("frames (either --frames, or --nyu-mat with --nyu-splits)")
     src.add_argument("--frames", metavar="DIR", type=Path, help="folder of frame folders")
     src.add_argument("--nyu-mat", metavar="PATH", type=cliargs.existing_file,
