@@ -1,0 +1,115 @@
+"""Claims the notebooks make about committed bench logs (bench/results/), asserted on those logs.
+
+The notebooks' own checks cells assert only what each notebook computes; what they read off a committed
+bench run is checked here, on the same files, with the same `csglab` functions the notebooks call."""
+import json
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from csglab import faces
+
+RESULTS = Path(__file__).resolve().parents[1] / "bench" / "results"
+
+# ---- notebooks/07_face_counts.ipynb: bench/bench_faces.py, 24 rooms x 27 configurations, 1000 steps ----
+FACES_SETTINGS = {"size": [120, 160], "steps": 1000, "n_free": 50_000, "seed": 0}
+FACES_CONFIGS = (*faces.sweep_configs(), *faces.sweep_configs((12, 24), faces=12))
+
+
+@pytest.fixture(scope="module")
+def faces_bench():
+    bench = faces.read_log(RESULTS / "faces_rooms_1000steps.jsonl", FACES_SETTINGS, FACES_CONFIGS)
+    return bench, faces.summary(bench)
+
+
+def test_07_bench_size_and_bound(faces_bench):
+    bench, _ = faces_bench
+    assert bench.frame.nunique() == 24 and len(bench) == 24 * 27, "24 rooms x 27 configurations"
+    assert (bench.n_face_labels <= bench.face_label_bound).all(), "labels within the bound in every fit"
+    summary = json.loads((RESULTS / "faces_rooms_1000steps.json").read_text())
+    assert summary["labels_within_bound"] == {"fits": 648, "of": 648}
+
+
+def test_07_labels_fall_at_fixed_k_total_rise_at_fixed_k_pos(faces_bench):
+    bench, bs = faces_bench
+    for _, g in bs.groupby(["k_total", "faces"]):
+        peak = g.loc[g.n_face_labels.idxmax()]
+        assert peak.k_neg <= 4, "labels peak at K− <= 4"
+        assert g.n_face_labels.iloc[-1] < g.n_face_labels.iloc[0], "at fixed K_total labels fall"
+    fixed = faces.labels_at_fixed_k_pos(bench)
+    for _, g in fixed.groupby(["faces", "k_pos"]):
+        assert g.n_face_labels.is_monotonic_increasing, "at fixed K+, labels rise as negatives are added"
+    assert (fixed.rises.dropna() > 0.5).all(), "... in most rooms at every step"
+
+
+def test_07_absrel_optimum(faces_bench):
+    bench, bs = faces_bench
+    bopt = faces.optimum(bench)
+    best = bopt[bopt.faces == 6].set_index("k_total").k_neg_absrel
+    assert best[12] == 0 and best[24] == 0 and best[36] == 12, "the AbsRel optimum: 0, 0 and 12 (1/3 at 36)"
+    assert (bopt[bopt.k_total < 36].ratio_absrel == 0).all(), "no negatives at 12 and 24, 6 and 12 faces"
+    for _, g in bs[bs.faces == 6].groupby("k_total"):
+        assert g.absrel.idxmax() == g.k_neg.idxmax(), "the largest K− is the worst"
+
+
+def test_07_carving_gain(faces_bench):
+    gain = faces.carving_gain(faces_bench[0])
+    assert (gain.same_pp == 1).all(), "a configuration's positives are its positives-only base's"
+    assert (gain.d_absrel_neg < 0).all() and (gain.wins_neg >= 19).all(), "negatives carve"
+    g12 = gain[(gain.k_total == 24) & (gain.k_neg == 12)].set_index("faces")
+    assert (g12.d_absrel_pos < 3 * g12.d_absrel_neg).all(), "12 more positives buy ≥ 3x what 12 negatives buy"
+    assert gain[(gain.k_total == 36) & (gain.k_neg == 12)].d_absrel_pos.iloc[0] > 0, "24 → 36 positives"
+
+
+def test_07_twelve_faces_better(faces_bench):
+    bcmp = faces.compare_faces(faces_bench[0])
+    assert ((bcmp.d_absrel < 0) & (bcmp.d_seg_acc >= -0.001)).all(), "12 faces better at every (K_total, K−)"
+
+
+# ---- notebooks/04_random_start_descent.ipynb: bench/bench_negatives.py, stages 1, 2 and objects ----
+def _json(name):
+    return json.loads((RESULTS / name).read_text())
+
+
+def test_04_screen_readings():
+    screen = _json("negatives_screen.json")["groups"]
+    rooms = screen["rooms"]
+    assert rooms["S1+R2 (24,8)"]["absrel"] < rooms["R0 (24,8)"]["absrel"], "the default beats R0 at (24, 8)"
+    best = {g: min((r["absrel"], k) for k, r in screen[g].items() if r["k_neg"] and r["k_total"] == 12)[1]
+            for g in ("rooms", "objects")}
+    assert best["rooms"] in ("S1 (12,4)", "S1+R2 (12,4)", "product (12,4)"), best
+    assert best["objects"].startswith("S1"), best
+    at12 = [r["absrel"] for r in rooms.values() if r["k_neg"] and r["k_total"] == 12]
+    assert all(a > rooms["control (12,0)"]["absrel"] for a in at12), "no reading beats (12, 0) on the rooms"
+
+
+def test_04_stage2_never_worse_than_without_negatives():
+    stage2 = _json("negatives_rooms.json")["groups"]
+    assert stage2["rooms"]["S1+R2 (24,8)"]["vs_16_0"]["mean_diff"] < 0
+
+
+def test_04_objects():
+    from csglab import negatives
+
+    obj = [json.loads(line) for line in (RESULTS / "negatives_objects.jsonl").read_text().splitlines()]
+    cells = {}
+    for scene in sorted({r["frame"] for r in obj}):
+        for row in negatives.summarise([r for r in obj if r["frame"] == scene]).values():
+            if row["k_neg"]:
+                vs = row[f"vs_{row['k_total']}_0"]
+                cells[row["reading"], row["k_total"], row["k_neg"], scene] = vs["mean_diff"]
+    table = pd.Series(cells).unstack()
+    at12 = table.loc[("S1+R2", 12, 4)]
+    assert (at12 < 0).sum() == 3 and at12["table"] > 0, "(12, 4): wins on 3 of 4 scenes, not the table"
+    assert (table.loc[("R0", 12, 4)] > 0).all(), "R0 loses on every scene at (12, 4)"
+    assert (table.loc[("R0", 8, 2)] > 0).all(), "... and at (8, 2)"
+
+
+# ---- notebooks/05_network_start.ipynb: bench/bench_train_curve.py ----
+def test_05_train_curve_spans_both_readings():
+    curve = _json("train_curve.json")
+    spans = {run: sorted(r["images_seen"] for r in curve["summary"]["network"].values()
+                         if r["config"] == "24:8" and r["run"] == run) for run in curve["runs"]}
+    assert len(spans) >= 2, "both loss readings"
+    assert all(len(v) >= 4 and v[-1] >= 30 * v[0] for v in spans.values()), "4 budgets over 30x in each"
