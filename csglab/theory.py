@@ -133,13 +133,17 @@ def mixed_start(target: Primitives, seed: int = 0, jitter: float = 0.08) -> Prim
 
 
 def fit_shape(target: Primitives, samples: Samples, k_pos: int, k_neg: int = 0, steps: int = 500,
-              seed: int = 0, progress: bool | None = None, weights: LossWeights = JOINT) -> FitResult:
+              seed: int = 0, progress: bool | None = None, weights: LossWeights = JOINT,
+              start: str = "near") -> FitResult:
     """Fit ``samples`` of ``target`` with k_pos positives and k_neg negatives by `polish` (sample
     loss + the auxiliary losses; by default the paper's joint gradient, `csglab.losses.JOINT`: the
     positive must cover what the negative carves, which the random-start default's split forbids).
-    Mixed fits of a two-primitive target start from `mixed_start`, others from `random_start`
-    (centres on occupied samples, half-sizes 0.1–0.35)."""
-    if k_neg and (k_pos, k_neg) == (target.k_pos, target.k_neg):
+    ``start="near"``: mixed fits of a two-primitive target start from `mixed_start` (the answer, perturbed),
+    others from `random_start` (centres on occupied samples, half-sizes 0.1–0.35); ``"random"``: every fit
+    starts at random."""
+    if start not in ("near", "random"):
+        raise ValueError(f"start must be 'near' or 'random', got {start!r}")
+    if start == "near" and k_neg and (k_pos, k_neg) == (target.k_pos, target.k_neg):
         start = mixed_start(target, seed)
     else:
         start = random_start(k_pos + k_neg, k_neg, 6, seed=seed, samples=samples, size=(0.1, 0.35))

@@ -1,5 +1,6 @@
 """csglab.theory: the exact solid, IoU and the concave-region error."""
 
+import pytest
 import torch
 
 from csglab import theory as th
@@ -23,3 +24,13 @@ def test_mixed_fit_recovers_the_solid():
     s = th.shape_samples(t, 20_000)
     r = th.fit_shape(t, s, 1, 1, steps=60, progress=False)
     assert th.solid_iou(r.primitives, t, resolution=32) > 0.95
+
+
+def test_fit_shape_from_a_random_start_or_near_the_answer():
+    target = th.cube_minus_cube()
+    samples = th.shape_samples(target, 5_000, seed=0)
+    near = th.fit_shape(target, samples, 1, 1, steps=2, seed=0, progress=False)
+    rand = th.fit_shape(target, samples, 1, 1, steps=2, seed=0, progress=False, start="random")
+    assert not torch.allclose(near.primitives.center, rand.primitives.center)
+    with pytest.raises(ValueError, match="start must be"):
+        th.fit_shape(target, samples, 1, 1, steps=2, start="bogus")
