@@ -1,7 +1,7 @@
 """The network start against a random start (paper Fig. FineTune12, at kit scale): polish both
-starts of each frame with a complete schedule and record the depth AbsRel along the way; and the
+starts of each frame with a complete schedule and record the depth AbsRel along the way; the
 measured curve of start quality against training images (bench/bench_train_curve.py), drawn beside
-the paper's budget."""
+the paper's budget; and the ensemble's tables beside the paper's Table Seg_table (notebook 06)."""
 
 from __future__ import annotations
 
@@ -19,7 +19,8 @@ from csglab.primitives import Primitives
 from csglab.render import render
 from csglab.sampling import Samples, make_samples
 
-__all__ = ["compare_starts", "PAPER_IMAGES", "summarise_curve", "training_curve_figure", "trend_table"]
+__all__ = ["compare_starts", "PAPER_IMAGES", "summarise_curve", "training_curve_figure", "trend_table",
+           "PAPER_SEG_TABLE", "ensemble_frames", "seg_table", "start_table", "paper_vs_kit"]
 
 PAPER_IMAGES = 20000 * 96
 """Images the paper's networks see in training: 20000 iterations at batch 96 (Sec. Implementation Details)."""
@@ -195,3 +196,127 @@ def _trend(network: dict, random: dict, reference: str) -> dict:
                                "images_to_random1000": cross}
         out[f"{run}/{config}"] = fit
     return out
+
+
+# ------------------------------------------------------------------ the ensemble beside the paper
+
+PAPER_SEG_TABLE: dict[str, tuple[float, float, float, float]] = {
+    "best single (36:12)": (36, 12, 0.0452, 2.06), "pos S→R": (26.1, 0, 0.0527, 2.08),
+    "pos+neg S→R": (29, 10.4, 0.0492, 2.13), "pos R→S": (33.6, 0, 0.0476, 4.37),
+    "pos+neg R→S": (35, 14.7, 0.0417, 29.9),
+}
+"""The paper's Table Seg_table (NYUv2, 654 test frames, A40 GPU): mean K_total and K− chosen, AbsRel,
+seconds per frame."""
+
+
+def ensemble_frames(n_rooms: int, size: tuple[int, int]) -> list[RGBDFrame]:
+    """The first ``n_rooms`` synthetic rooms of ``data_samples/`` and the real NYU frame, resized to
+    ``size`` = (height, width) (the intrinsics rescale with the image)."""
+    from csglab.data import list_samples, load_real_frame, load_sample
+
+    rooms = [n for n in list_samples() if n.startswith("room_")][:n_rooms]
+    frames = [load_sample(n).resized(*size) for n in rooms]
+    real = load_real_frame()
+    return frames + ([real.resized(*size)] if real is not None else [])
+
+
+def _picks(table, key: str):
+    """Per frame, the row of least ``key`` (``absrel``: R→S, ``misclassified``: S→R)."""
+    return table.loc[table.groupby("frame", sort=False)[key].idxmin()]
+
+
+def seg_table(result) -> Any:
+    """Table Seg_table at kit scale from an `csglab.ensemble.EnsembleResult` of strategy "both": per
+    method (the best single configuration, pos+neg S→R, pos and pos+neg R→S; pos: the K− = 0 models
+    only) the mean K_total and K− chosen, mean AbsRel and seconds per frame (starts, polish, render and
+    score of the models it needs), with the paper's AbsRel and seconds beside."""
+    import pandas as pd
+
+    t = result.table
+    cost = t.seconds_start + t.seconds_polish + t.seconds_render + t.seconds_score
+    seconds = result.choices.groupby("strategy").seconds.mean()
+    best = result.per_config().index[0]
+    pos = t[t.k_neg == 0]
+    groups = {f"best single ({best})": (t[t.config == best], cost[t.config == best].mean()),
+              "pos+neg S→R": (_picks(t, "misclassified"), seconds["s2r"]),
+              "pos R→S": (_picks(pos, "absrel"), cost[pos.index].sum() / len(result.frames)),
+              "pos+neg R→S": (_picks(t, "absrel"), seconds["r2s"])}
+    rows = []
+    for method, (g, sec) in groups.items():
+        paper = PAPER_SEG_TABLE["best single (36:12)" if method.startswith("best") else method]
+        rows.append({"method": method, "k_total": g.k_total.mean(), "k_neg": g.k_neg.mean(),
+                     "absrel": g.absrel.mean(), "seconds": sec,
+                     "paper_absrel": paper[2], "paper_seconds": paper[3]})
+    return pd.DataFrame(rows).set_index("method")
+
+
+def start_table(runs: dict[str, Any]) -> Any:
+    """AbsRel per frame of R→S and S→R for each named `EnsembleResult` (e.g. network and random
+    starts of the same zoo), with a last row ``mean``."""
+    import pandas as pd
+
+    cols = {}
+    for name, r in runs.items():
+        for strategy, label in (("r2s", "R→S"), ("s2r", "S→R")):
+            ch = r.choices[r.choices.strategy == strategy]
+            if len(ch):
+                cols[f"{name}, {label}"] = ch.set_index("frame").absrel
+    out = pd.DataFrame(cols)
+    out.loc["mean"] = out.mean()
+    return out
+
+
+def _study_column(study: dict[str, Any]) -> dict[str, str]:
+    """The committed ensemble study (bench/bench_ensemble.py --study) as `paper_vs_kit`'s cells."""
+    def mean_choice(counts: dict[str, int]) -> str:
+        n = sum(counts.values())
+        k = [sum(int(c.split(":")[i]) * v for c, v in counts.items()) / n for i in (0, 1)]
+        return f"({k[0]:.1f}, {k[1]:.1f})"
+
+    best = min(study["per_config_absrel"], key=study["per_config_absrel"].get)
+    h, w = study["size"]
+    return {"frames": f"{study['frames']} ({h}×{w})", "starts": ", ".join(study["start"]),
+            "best single model": f"{best}: {study['per_config_absrel'][best]:.4f}",
+            "pos+neg S→R": f"{study['s2r_absrel']:.4f}", "pos R→S": f"{study['pos_r2s_absrel']:.4f}",
+            "pos+neg R→S": f"{study['r2s_absrel']:.4f}",
+            "R→S's mean (K_total, K−)": mean_choice(study["r2s_choices"]),
+            "R→S picks with negatives": f"{study['r2s_share_with_negatives']:.0%}",
+            "seconds per frame, R→S / S→R":
+                f"{study['r2s_seconds_per_frame']:.1f} / {study['s2r_seconds_per_frame']:.1f}"}
+
+
+def paper_vs_kit(result, size: tuple[int, int],
+                 study: dict[str, Any] | str | os.PathLike | None = None) -> Any:
+    """Paper vs kit for notebook 06: the paper's Table Seg_table and Fig. nyu_hist b, this ``result``
+    (strategy "both", frames of ``size`` = (height, width)) and, when given, a committed study (the JSON
+    of bench/bench_ensemble.py --study, or its path), one row per quantity, as text."""
+    import json
+
+    import pandas as pd
+
+    if study is not None and not isinstance(study, dict):
+        study = json.loads(open(study, encoding="utf-8").read())
+
+    mine = seg_table(result)
+    t, ch = result.table, result.choices
+    r2s = ch[ch.strategy == "r2s"]
+    single = mine.index[0]
+    p = PAPER_SEG_TABLE
+    cols = {"paper (NYUv2)": {
+        "frames": "654 (240×320)", "starts": "18 trained networks",
+        "best single model": f"36:12: {p['best single (36:12)'][2]:.4f}",
+        **{m: f"{p[m][2]:.4f}" for m in ("pos+neg S→R", "pos R→S", "pos+neg R→S")},
+        "R→S's mean (K_total, K−)": f"({p['pos+neg R→S'][0]:.1f}, {p['pos+neg R→S'][1]:.1f})",
+        "R→S picks with negatives": "most (Fig. nyu_hist b)",
+        "seconds per frame, R→S / S→R": f"{p['pos+neg R→S'][3]} / {p['pos+neg S→R'][3]} (A40 GPU)"}}
+    cols["this notebook"] = {
+        "frames": f"{len(result.frames)} ({size[0]}×{size[1]})", "starts": ", ".join(sorted(set(t.start))),
+        "best single model": f"{single[len('best single ('):-1]}: {mine.absrel.iloc[0]:.4f}",
+        **{m: f"{mine.absrel[m]:.4f}" for m in ("pos+neg S→R", "pos R→S", "pos+neg R→S")},
+        "R→S's mean (K_total, K−)": f"({r2s.k_total.mean():.1f}, {r2s.k_neg.mean():.1f})",
+        "R→S picks with negatives": f"{(r2s.k_neg > 0).mean():.0%}",
+        "seconds per frame, R→S / S→R":
+            f"{mine.seconds['pos+neg R→S']:.1f} / {mine.seconds['pos+neg S→R']:.1f}"}
+    if study is not None:
+        cols["committed study"] = _study_column(study)
+    return pd.DataFrame(cols)

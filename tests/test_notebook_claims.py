@@ -113,3 +113,20 @@ def test_05_train_curve_spans_both_readings():
                          if r["config"] == "24:8" and r["run"] == run) for run in curve["runs"]}
     assert len(spans) >= 2, "both loss readings"
     assert all(len(v) >= 4 and v[-1] >= 30 * v[0] for v in spans.values()), "4 budgets over 30x in each"
+
+
+# ---- notebooks/06_ensembling.ipynb: bench/bench_ensemble.py --study 120x160 (its "Paper vs kit" table) ----
+def test_06_committed_study_is_the_corrected_one():
+    study = _json("ensemble_study_120x160_random.json")
+    assert study["size"] == [120, 160] and study["frames"] == 25 and study["start"] == ["random"]
+    assert len(study["per_config_absrel"]) == 18 and study["steps"] == 200
+
+
+def test_06_committed_study_orderings_and_negatives():
+    study = _json("ensemble_study_120x160_random.json")
+    best = min(study["per_config_absrel"].values())
+    assert study["r2s_absrel"] <= min(study["pos_r2s_absrel"], best), "R→S ≤ pos R→S and ≤ every single model"
+    assert study["r2s_absrel"] <= study["s2r_absrel"], "S→R is never better than R→S"
+    assert study["r2s_share_with_negatives"] > 0.5, "R→S picks a model with negatives on most frames"
+    assert min(study["per_config_absrel"], key=study["per_config_absrel"].get) != "36:12", \
+        "the best single model is not the paper's (36, 12)"
