@@ -34,9 +34,10 @@ bench/bench_faces.py's JSON-lines log. `summary`, `optimum` (with `optimum_sprea
 when the frames are resampled; `paper_optimum`: the paper's), `carving_gain` (K− more primitives as
 negatives or as positives, paired on the same frames), `labels_at_fixed_k_pos` (labels as negatives are
 added to a fixed K+) and `compare_faces` aggregate it; `labels_figure`, `k_pos_figure`,
-`interactions_figure`, `ratio_figure` draw it; `model_figure` / `model_app` (the theory's slider plot) and
-`fit_figure` / `fit_app` (one fit's labels, count against bound and depth error, sliders for K_total, K−
-and faces over fits computed once) are pure figure functions and the ipywidgets apps around them.
+`interactions_figure`, `ratio_figure` draw it; `model_figure` / `model_app` (the theory's slider plot) are
+a pure figure function and the ipywidgets app around it. `FaceStudy.fit` gives one fit of a study under
+either loss (the kit's split, the sweep's, or the paper's joint gradient, fitted on demand), which
+`csglab.widgets.fit_figure` / `fit_app` draw with sliders for K_total, K−, faces and the loss.
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -53,17 +54,19 @@ import numpy as np
 from csglab.csg import max_face_labels
 from csglab.data import RGBDFrame
 from csglab.ensemble import Config, EnsembleResult, check_zoo, ensemble
+from csglab.losses import LossWeights, loss_weights
 from csglab.overlap import interactions
 
 if TYPE_CHECKING:
     import pandas as pd
     from matplotlib.figure import Figure
 
+    from csglab.render import Rendering
+
 __all__ = ["PAPER_RATIO", "PAPER_EXAMPLES", "PAPER_TABLES", "interaction_model", "balanced_k_neg",
            "sweep_configs", "face_table", "FaceStudy", "sweep", "read_log",
            "summary", "optimum", "optimum_spread", "paper_optimum", "carving_gain", "compare_faces",
-           "model_figure", "model_app", "labels_figure", "interactions_figure", "ratio_figure", "fit_figure",
-           "fit_app"]
+           "model_figure", "model_app", "labels_figure", "interactions_figure", "ratio_figure"]
 
 PAPER_RATIO = 1 / 3
 """The paper's K−/K_total optimum (supp. "Optimal Ratio of Negative Primitives")."""
@@ -138,11 +141,16 @@ def face_table(result: EnsembleResult) -> pd.DataFrame:
 @dataclass
 class FaceStudy:
     """What `sweep` returns: ``table`` (`face_table`), the ensemble ``result`` behind it (primitives and
-    renderings by its table row) and the ``frames`` (fitted at their own size)."""
+    renderings by its table row), the ``frames`` (fitted at their own size) and the sweep's ``steps``,
+    ``seed`` and ``n_free``, with which `fit` refits one configuration under the other loss."""
 
     table: pd.DataFrame
     result: EnsembleResult
     frames: list[RGBDFrame]
+    steps: int = 200
+    seed: int = 0
+    n_free: int = 200_000
+    _refits: dict = field(default_factory=dict, repr=False)
 
     def row(self, k_total: int, k_neg: int, faces: int = 6, frame_index: int = 0) -> pd.Series | None:
         """The ``table`` row of one fit, or None when the study lacks it."""
@@ -150,6 +158,46 @@ class FaceStudy:
         hit = t[(t.frame == self.result.frames[frame_index]) & (t.k_total == k_total) & (t.k_neg == k_neg)
                 & (t.faces == faces)]
         return None if hit.empty else hit.iloc[0]
+
+    def fit(self, k_total: int, k_neg: int, faces: int = 6, frame_index: int = 0,
+            loss: str = "split") -> tuple[pd.Series, Rendering] | None:
+        """(``table``-style row, rendering) of one fit under ``loss`` (`csglab.losses.LOSSES`), None when
+        the study lacks the configuration. "split" (the sweep's default loss) is the study's own fit;
+        "joint" (the paper's gradient, `csglab.losses.JOINT`) is fitted here once, from the same start
+        and samples with the same steps and seed (`refit`), then kept."""
+        weights = loss_weights(loss)  # ValueError naming a bad value
+        r = self.row(k_total, k_neg, faces, frame_index)
+        if r is None or loss == "split":
+            return None if r is None else (r, self.result.renderings[int(r.row)])
+        key = (k_total, k_neg, faces, frame_index, loss)
+        if key not in self._refits:
+            self._refits[key] = self.refit(Config(k_total, k_neg, faces), frame_index, weights)
+        return self._refits[key]
+
+    def refit(self, config: Config, frame_index: int, weights: LossWeights) -> tuple[pd.Series, Rendering]:
+        """Fit ``config`` to frame ``frame_index`` as `sweep` does (its samples, random start, steps and
+        seed) but with ``weights``; returns the row (the image metrics, labels, bound, PP / PN) and the
+        rendering. With `LossWeights()` it reproduces the study's fit."""
+        import pandas as pd
+
+        from csglab.fit import polish, random_start
+        from csglab.metrics import evaluate
+        from csglab.render import render
+        from csglab.sampling import make_samples
+
+        frame, (k, n, f) = self.frames[frame_index], (config.k_total, config.k_neg, config.faces)
+        samples = make_samples(frame, n_free=self.n_free, seed=self.seed)
+        start = random_start(k, n, f, seed=self.seed, samples=samples)
+        prims = polish(start, samples, steps=self.steps, seed=self.seed, weights=weights,
+                       progress=False).primitives.detach()
+        rend = render(prims, frame.camera, frame.height, frame.width, normalisation=samples.normalisation)
+        m = evaluate(frame, rend)
+        (pp, pn), (pp_m, pn_m) = interactions(prims), interaction_model(k, n)
+        row = {"frame": self.result.frames[frame_index], "config": config.name, "k_total": k, "k_neg": n,
+               "faces": f, "n_face_labels": int(m["n_face_labels"]),
+               "face_label_bound": max_face_labels(f, k - n, n), "pp": pp, "pn": pn, "pp_model": pp_m,
+               "pn_model": pn_m, **{key: np.nan if m[key] is None else float(m[key]) for key in _METRICS}}
+        return pd.Series(row), rend
 
 
 def sweep(frames: RGBDFrame | Sequence[RGBDFrame], configs: Sequence[Config] | None = None, steps: int = 200,
@@ -163,7 +211,7 @@ def sweep(frames: RGBDFrame | Sequence[RGBDFrame], configs: Sequence[Config] | N
     configs = sweep_configs() if configs is None else configs
     fs = [frames] if isinstance(frames, RGBDFrame) else list(frames)
     res = ensemble(fs, configs, strategy="r2s", steps=steps, seed=seed, n_free=n_free, progress=progress)
-    return FaceStudy(face_table(res), res, fs)
+    return FaceStudy(face_table(res), res, fs, steps, seed, n_free)
 
 
 def read_log(path: str | Path, settings: dict | None = None,
@@ -513,58 +561,3 @@ def ratio_figure(table: pd.DataFrame, faces: int = 6) -> Figure:
     axes[1].set_xlabel("K− / K_total")
     fig.suptitle(f"{faces} faces: ★ = measured optimum per K_total", fontsize=10)
     return fig
-
-
-def fit_figure(study: FaceStudy, k_total: int, k_neg: int, faces: int = 6, frame_index: int = 0) -> Figure:
-    """One fit of ``study``: its face-label image, its label count against the bound (bars, log scale)
-    and its depth error |d̂ − d|/d; a configuration the study lacks gets a figure saying so."""
-    from matplotlib.figure import Figure
-
-    from csglab.viz import face_label_image
-
-    fig = Figure(figsize=(11, 3.2), layout="constrained")
-    axes = fig.subplots(1, 3, width_ratios=[1.3, 0.7, 1.3])
-    r = study.row(k_total, k_neg, faces, frame_index)
-    if r is None:
-        for ax in axes:
-            ax.set_axis_off()
-        fig.suptitle(f"({k_total}, {k_neg}, {faces} faces) was not fitted in this study", fontsize=10)
-        return fig
-    frame, rend = study.frames[frame_index], study.result.renderings[int(r.row)]
-    axes[0].imshow(face_label_image(rend.faces), interpolation="nearest")
-    axes[0].set_title(f"face labels ({int(r.n_face_labels)} distinct)", fontsize=9)
-    axes[0].set_axis_off()
-    axes[1].bar([0, 1], [r.n_face_labels, r.face_label_bound], color=["C0", "C3"])
-    axes[1].set_xticks([0, 1], ["measured", "bound"])
-    axes[1].set_yscale("log")
-    axes[1].set_title(f"{int(r.n_face_labels)} ≤ {int(r.face_label_bound)}", fontsize=9)
-    d = np.where(frame.valid, frame.depth, 1.0)
-    err = np.where(frame.valid, np.abs(rend.depth - d) / d, np.nan)
-    im = axes[2].imshow(err, cmap="magma", vmin=0, vmax=0.2, interpolation="nearest")
-    axes[2].set_title(f"|d̂ − d| / d: AbsRel {r.absrel:.4f}", fontsize=9)
-    axes[2].set_axis_off()
-    fig.colorbar(im, ax=axes[2], shrink=0.8)
-    seg = "" if np.isnan(r.seg_acc) else f", SegAcc {r.seg_acc:.3f}"
-    fig.suptitle(f"{study.result.frames[frame_index]}  K_total={k_total}, K−={k_neg}, {faces} faces: "
-                 f"PP {int(r.pp)} (model {int(r.pp_model)}), PN {int(r.pn)} (model {int(r.pn_model)}){seg}",
-                 fontsize=10)
-    return fig
-
-
-def fit_app(study: FaceStudy, frame_index: int = 0) -> Any:
-    """Sliders for K_total, K− and faces over the fits of ``study`` (no fitting: each move redraws
-    `fit_figure`), and a frame picker."""
-    import ipywidgets as widgets
-
-    t = study.table
-    ks, fs, ns = (sorted(int(v) for v in t[c].unique()) for c in ("k_total", "faces", "k_neg"))
-    step = int(np.gcd.reduce(np.diff(ns))) if len(ns) > 1 else 1
-    frames = {name: i for i, name in enumerate(study.result.frames)}
-    return widgets.interactive(
-        fit_figure, study=widgets.fixed(study),
-        k_total=widgets.SelectionSlider(options=ks, value=ks[0], description="K_total",
-                                        continuous_update=False),
-        k_neg=widgets.IntSlider(value=ns[min(1, len(ns) - 1)], min=ns[0], max=ns[-1], step=step,
-                                description="K−", continuous_update=False),
-        faces=widgets.SelectionSlider(options=fs, value=fs[0], description="faces", continuous_update=False),
-        frame_index=widgets.Dropdown(options=frames, value=frame_index, description="frame"))

@@ -118,6 +118,17 @@ JOINT = LossWeights(split=0.0, neg_guide="free")
 negatives guided by free samples: the kit's first reading. Right where the start is near the answer
 (notebook 03's exact two-primitive solids, where the positive must cover what the negative carves);
 from random starts it lets positives hide overgrowth under negatives, hence the split default."""
+LOSSES = ("split", "joint")
+"""The two readings a student can toggle (notebooks 07 and 08): the kit's split (`LossWeights()`, the
+default) and the paper's joint gradient (`JOINT`)."""
+
+
+def loss_weights(loss: str) -> LossWeights:
+    """The `LossWeights` of a reading named in `LOSSES`: "split" → `LossWeights()`, "joint" → `JOINT`.
+    Raises ValueError naming any other value."""
+    if loss not in LOSSES:
+        raise ValueError(f"loss must be one of {LOSSES}, got {loss!r}")
+    return JOINT if loss == "joint" else LossWeights()
 
 
 @dataclass(frozen=True)

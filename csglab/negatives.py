@@ -69,6 +69,13 @@ READINGS: dict[str, Reading] = {
 }
 DEFAULT = "S1+R2"
 """The reading `LossWeights()` is (checked by the tests)."""
+LABELS = {"R0": "joint, free guides", "R1": "joint, literal re-use", "R2": "joint, over-cover guides",
+          "H": "joint + hidden 0.5", "H+R2": "joint + hidden 0.5, o-c guides",
+          "H1+R2": "joint + hidden 1, o-c guides", "H.25+R2": "joint + hidden 0.25, o-c guides",
+          "S1+R2": "split (default)", "S.5+R2": "half split", "S1": "split, free guides",
+          "H+R2+occ": "hidden 0.5, o-c guides, occupied start", "product": "product carve",
+          "occ_start": "occupied start", "tau2": "overlap τ = 2", "cvxnet_guidance": "CvxNet guidance"}
+"""Plain names of the readings for figures ("o-c guides": guided by the free samples the positives cover)."""
 
 
 def carved_share(prims: Primitives, samples, limit: int = 200_000) -> float:
@@ -159,14 +166,16 @@ def comparison_figure(summary: dict, readings: list[str] | None = None, title: s
             c = summary.get(f"control ({ctrl[0]},{ctrl[1]})")
             if c:
                 ax.axhline(c["absrel"], ls=style, c="k", lw=1, label=f"({ctrl[0]}, 0)")
-        ax.set_xticks(range(len(names)), names, rotation=60, fontsize=8)
+        ax.set_xticks(range(len(names)), [LABELS.get(n, n) for n in names], rotation=60, ha="right",
+                      fontsize=8)
         ax.set(title=f"({k}, {kn}): mean AbsRel", ylabel="AbsRel")
         ax.legend(fontsize=8)
     ax = axes[-1]
     for i, (k, kn) in enumerate(configs):
         vals = [summary.get(f"{n} ({k},{kn})", {}).get("delta_remove", np.nan) for n in names]
         ax.bar(np.arange(len(names)) + 0.4 * i, vals, width=0.4, label=f"({k}, {kn})")
-    ax.set_xticks(np.arange(len(names)) + 0.2, names, rotation=60, fontsize=8)
+    ax.set_xticks(np.arange(len(names)) + 0.2, [LABELS.get(n, n) for n in names], rotation=60, ha="right",
+                  fontsize=8)
     ax.set(title="mean Δ_remove (AbsRel without − with negatives)", ylabel="Δ_remove")
     ax.legend(fontsize=8)
     if title:

@@ -3,8 +3,8 @@
 
 Three layers, each usable alone:
 
-* `Setting` and `check_setting`: one slider position (frame, K_total, K−, faces, steps, seed, start),
-  with every bad combination (K− ≥ K_total, faces < 4, …) a ValueError that names it;
+* `Setting` and `check_setting`: one slider position (frame, K_total, K−, faces, steps, seed, start,
+  loss), with every bad combination (K− ≥ K_total, faces < 4, …) a ValueError that names it;
 * `Playground`: the state — frames by name (the shipped ``data_samples``, the real NYU frame when
   ``../shared/real_rgbd`` is present, uploads), each frame's samples, and the cache of fits keyed by
   (frame, configuration, steps, seed) — and the pure functions `result_figure` / `metrics_html` that
@@ -12,7 +12,8 @@ Three layers, each usable alone:
 * `playground_app`: the ipywidgets front end (Voilà serves the same), a thin shell over the two.
 
 Fits follow paper supp. "Primitives by Descent Alone": a random start (`csglab.fit.random_start`)
-polished by `csglab.fit.polish` with its default losses and schedule, rendered by sphere tracing
+polished by `csglab.fit.polish` with its schedule and the setting's ``loss`` (`csglab.losses.loss_weights`:
+the kit's "split", the default, or the paper's "joint" gradient), rendered by sphere tracing
 (`csglab.render.render`) and scored by `csglab.metrics.evaluate`. The network start comes from the shipped
 pretrained zoo (`default_zoo`) or `Playground(zoo_dir=…)`; with ``zoo_dir=None`` only random starts.
 Frames are fitted at 120 × 160 (H × W) by default, with the paper's 1M free-space samples at
@@ -25,9 +26,7 @@ import base64
 import html
 import importlib.util
 import io
-import json
 import re
-import tempfile
 import time
 from collections import OrderedDict
 from collections.abc import Callable
@@ -40,20 +39,14 @@ from PIL import Image
 
 from csglab.atomic import write_bytes
 from csglab.csg import max_face_labels
-from csglab.data import (
-    Camera,
-    RGBDFrame,
-    list_samples,
-    load_real_frame,
-    load_rgbd,
-    load_sample,
-    real_rgbd_dir,
-)
+from csglab.data import RGBDFrame, list_samples, load_real_frame, load_sample, real_rgbd_dir
 from csglab.fit import polish, random_start
+from csglab.losses import LOSSES, loss_weights
 from csglab.metrics import evaluate
 from csglab.primitives import Primitives
 from csglab.render import Rendering, render
 from csglab.sampling import Normalisation, Samples, make_samples
+from csglab.uploads import frame_from_uploads
 from csglab.viz import render_panels
 
 __all__ = ["Setting", "check_setting", "FitResultView", "Playground", "frame_from_uploads", "starts",
@@ -113,11 +106,12 @@ class Setting:
     steps: int = 200
     seed: int = 0
     start: str = START_RANDOM
+    loss: str = "split"
 
     @property
     def label(self) -> str:
         return (f"{self.frame}: (K, K−) = ({self.k_total}, {self.k_neg}), {self.faces} faces, "
-                f"{self.steps} steps, seed {self.seed}, {self.start} start")
+                f"{self.steps} steps, seed {self.seed}, {self.start} start, {self.loss} loss")
 
 
 def check_setting(s: Setting, frames: list[str] | None = None, zoo_dir: str | Path | None = None) -> None:
@@ -138,6 +132,8 @@ def check_setting(s: Setting, frames: list[str] | None = None, zoo_dir: str | Pa
         raise ValueError(f"faces must be at least 4 (fewer planes bound no polytope in 3-D), got {s.faces}")
     if s.steps < 1:
         raise ValueError(f"steps must be at least 1, got {s.steps}")
+    if s.loss not in LOSSES:
+        raise ValueError(f"loss must be one of {LOSSES}, got {s.loss!r}")
     if s.start not in starts(zoo_dir):
         raise ValueError(f"start must be one of {starts(zoo_dir)}, got {s.start!r}"
                          + ("" if s.start != START_NETWORK else " (the network start needs a zoo folder)"))
@@ -174,7 +170,7 @@ def result_figure(frame: RGBDFrame, view: FitResultView) -> Figure:
     m = view.metrics
     s = view.setting
     title = (f"{s.frame}: (K, K−) = ({s.k_total}, {s.k_neg}), {s.faces} faces, {s.steps} steps, "
-             f"seed {s.seed} — AbsRel {m['absrel']:.4f}")
+             f"seed {s.seed}, {s.loss} loss — AbsRel {m['absrel']:.4f}")
     return render_panels(frame, view.rendering, title)
 
 
@@ -194,65 +190,6 @@ def metrics_html(metrics: dict, pending: bool = False) -> str:
         rows.append(f"<tr><td>{html.escape(name)}</td><td style='text-align:right'>"
                     f"{empty if v is None else fmt.format(v)}</td></tr>")
     return "<table class='csglab-metrics'>" + "".join(rows) + "</table>"
-
-
-# --------------------------------------------------------------------------- uploads
-
-
-def _image(data: bytes, what: str) -> Image.Image:
-    try:
-        img = Image.open(io.BytesIO(data))
-        img.load()
-    except Exception:  # PIL raises many kinds for bad bytes
-        raise ValueError(f"the {what} is not an image that can be read") from None
-    return img
-
-
-def _camera_dict(data: bytes, width: int, height: int) -> dict:
-    """The uploaded camera JSON with the image's width and height where it gives none, checked by
-    `csglab.data.Camera.from_dict`."""
-    try:
-        d = json.loads(bytes(data).decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise ValueError(f"the camera file is not valid JSON: {e}") from None
-    if not isinstance(d, dict):
-        raise ValueError("the camera JSON must be an object with fx, fy, cx, cy")
-    d = {"width": width, "height": height, **d}
-    Camera.from_dict(d, what="the camera JSON")
-    return d
-
-
-def frame_from_uploads(rgb: bytes, depth: bytes, camera: bytes, name: str = "upload") -> RGBDFrame:
-    """An `RGBDFrame` from uploaded bytes: an RGB image, a 16-bit depth PNG (``depth_scale`` units per
-    metre, default 1000 = millimetres; 0 = invalid) and a camera JSON with fx, fy, cx, cy (width and
-    height default to the image's). Raises ValueError with a message fit for the user. The bytes are
-    loaded through `csglab.data.load_rgbd` from a private temporary folder; nothing else is written."""
-    for data, what in ((rgb, "RGB image"), (depth, "depth PNG"), (camera, "camera JSON")):
-        if not data:
-            raise ValueError(f"no {what} was uploaded (upload an RGB image, a 16-bit depth PNG and a "
-                             "camera JSON)")
-    rgb_img = _image(rgb, "RGB file")
-    depth_img = _image(depth, "depth file")
-    if depth_img.format != "PNG":
-        raise ValueError(f"the depth file must be a PNG, got {depth_img.format or 'an unknown format'}")
-    mode = depth_img.mode
-    sixteen = mode.startswith("I;16") or (mode == "I" and np.asarray(depth_img).max() < 65536)
-    if not sixteen:
-        raise ValueError(f"the depth PNG is not 16-bit (its mode is {mode}): save depth as 16-bit "
-                         "grey, in millimetres (or camera.json's depth_scale units), 0 = invalid")
-    if rgb_img.size != depth_img.size:
-        raise ValueError(f"RGB and depth have different sizes: RGB {rgb_img.size[0]}x{rgb_img.size[1]}, "
-                         f"depth {depth_img.size[0]}x{depth_img.size[1]}")
-    cam = _camera_dict(camera, *rgb_img.size)
-    with tempfile.TemporaryDirectory(prefix="csglab-upload-") as tmp:
-        folder = Path(tmp)
-        write_bytes(folder / "rgb.img", bytes(rgb))
-        write_bytes(folder / "depth.png", bytes(depth))
-        write_bytes(folder / "camera.json", json.dumps(cam).encode())
-        try:
-            return load_rgbd(folder / "rgb.img", folder / "depth.png", folder / "camera.json", name=name)
-        except ValueError as e:
-            raise ValueError(str(e).replace(str(folder) + "/", "")) from None
 
 
 def working_size(height: int, width: int, pixels: int = SIZE[0] * SIZE[1]) -> tuple[int, int]:
@@ -362,7 +299,8 @@ class Playground:
             return {}
 
         kw = {"metrics_every": every, "metrics_fn": tick} if progress is not None else {}
-        result = polish(start, samples, steps=s.steps, seed=s.seed, progress=False, frame=frame, **kw)
+        result = polish(start, samples, steps=s.steps, seed=s.seed, weights=loss_weights(s.loss),
+                        progress=False, frame=frame, **kw)
         prims, norm = result.primitives.detach(), samples.normalisation
         rendering = render(prims, frame.camera, frame.height, frame.width, normalisation=norm)
         metrics = evaluate(frame, rendering)  # the image metrics; `complete` adds the rest
@@ -432,7 +370,7 @@ class Playground:
         folder.mkdir(parents=True, exist_ok=True)
         s = view.setting
         stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", f"{s.frame}_K{s.k_total}_N{s.k_neg}_f{s.faces}_"
-                                                  f"s{s.steps}_seed{s.seed}").strip("_")
+                                                  f"s{s.steps}_seed{s.seed}_{s.loss}").strip("_")
         path, i = folder / f"{stem}.glb", 2
         while path.exists():
             path, i = folder / f"{stem}-{i}.glb", i + 1
@@ -445,10 +383,10 @@ class Playground:
 def playground_app(playground: Playground | None = None, export_dir: str | Path = "playground_exports",
                    frame: str = "room_000", steps: int = 200, show_3d: bool = True):
     """The ipywidgets app over ``playground``: frame picker and upload, sliders for K_total, K−, faces,
-    steps and seed, a start choice, Fit (with a progress bar), the result panels, the metrics, a 3-D
-    view and a GLB export. Returns the top widget, with ``app.playground``, ``app.controls`` (a dict of
-    the widgets), ``app.fit_now()`` (press Fit) and ``app.setting()`` (the sliders' `Setting`) attached
-    for tests and notebooks."""
+    steps and seed, a start choice, a loss toggle (the kit's split or the paper's joint gradient), Fit
+    (with a progress bar), the result panels, the metrics, a 3-D view and a GLB export. Returns the top
+    widget, with ``app.playground``, ``app.controls`` (a dict of the widgets), ``app.fit_now()`` (press
+    Fit) and ``app.setting()`` (the sliders' `Setting`) attached for tests and notebooks."""
     import ipywidgets as W
 
     pg = playground or Playground()
@@ -467,6 +405,11 @@ def playground_app(playground: Playground | None = None, export_dir: str | Path 
                                  style={"description_width": "70px"}, layout=W.Layout(width="180px")),
         "start": W.Dropdown(options=starts(pg.zoo_dir), value=START_RANDOM, description="start",
                             style={"description_width": "70px"}, layout=W.Layout(width="220px")),
+        "loss": W.ToggleButtons(options=[("split (kit)", "split"), ("joint (paper)", "joint")],
+                                value="split", description="loss",
+                                style={"description_width": "70px", "button_width": "100px"},
+                                tooltips=["positives descend on their own error (the kit's default)",
+                                          "every primitive descends on the joint error (the paper's)"]),
         "fit": W.Button(description="Fit", button_style="primary"),
         "progress": W.IntProgress(0, min=0, max=1, description="", layout=W.Layout(width="260px")),
         "status": W.HTML(""),
@@ -487,7 +430,7 @@ def playground_app(playground: Playground | None = None, export_dir: str | Path 
 
     def setting() -> Setting:
         return Setting(c["frame"].value, c["k_total"].value, c["k_neg"].value, c["faces"].value,
-                       c["steps"].value, int(c["seed"].value), c["start"].value)
+                       c["steps"].value, int(c["seed"].value), c["start"].value, c["loss"].value)
 
     def message(text: str, kind: str = "info") -> None:
         colour = {"info": "#333", "error": "#b00020", "ok": "#1b5e20"}[kind]
@@ -581,7 +524,7 @@ def playground_app(playground: Playground | None = None, export_dir: str | Path 
         c["upload_msg"].value = (f"<span style='color:#1b5e20'>added frame {html.escape(name)} "
                                  f"({f.width}x{f.height}, {100 * f.valid_fraction:.0f}% valid depth)</span>")
 
-    for key in ("frame", "k_total", "k_neg", "faces", "steps", "seed", "start"):
+    for key in ("frame", "k_total", "k_neg", "faces", "steps", "seed", "start", "loss"):
         c[key].observe(on_change, names="value")
     c["fit"].on_click(on_fit)
     c["export"].on_click(on_export)
@@ -589,7 +532,7 @@ def playground_app(playground: Playground | None = None, export_dir: str | Path 
     upload = W.VBox([W.HTML("<b>Your own frame</b>: RGB image, 16-bit depth PNG (millimetres, 0 = no depth), "
                             "camera JSON with fx, fy, cx, cy"),
                      W.HBox([c["rgb_up"], c["depth_up"], c["camera_up"], c["add"]]), c["upload_msg"]])
-    controls = W.VBox([W.HBox([c["frame"], c["start"], c["seed"]]),
+    controls = W.VBox([W.HBox([c["frame"], c["start"], c["seed"], c["loss"]]),
                        W.HBox([c["k_total"], c["k_neg"], c["faces"], c["steps"]]),
                        W.HBox([c["fit"], c["progress"], c["status"]])])
     bottom = W.HBox([c["metrics"], W.VBox([c["view3d"], W.HBox([c["export"]]), c["export_msg"]])] if show_3d

@@ -4,6 +4,8 @@ render.png (RGB | GT depth | fitted depth | normals | face labels).
 Figures are plain `matplotlib.figure.Figure` objects (no pyplot state, nothing to close; Jupyter shows
 them inline). The colourings are pure functions returning (H, W, 3) float RGB images in [0, 1]; pixels
 without a value (invalid depth, a ray that missed) are black. GT and fitted depth share one colour scale.
+`umbrella_profile` / `umbrella_figure` draw why the kit splits the sample loss's gradient (the
+*umbrella*, `csglab.losses`).
 """
 
 from __future__ import annotations
@@ -13,15 +15,18 @@ from pathlib import Path
 
 import matplotlib
 import numpy as np
+import torch
 from matplotlib.figure import Figure
 
 from csglab.atomic import atomic_path
 from csglab.data import RGBDFrame
+from csglab.losses import LOSSES, carved, loss_weights
+from csglab.primitives import SIGMA
 from csglab.render import Rendering
 from csglab.sampling import gt_normals
 
 __all__ = ["depth_image", "normal_image", "face_label_image", "render_panels", "compare_panels",
-           "save_figure", "save_render_png"]
+           "save_figure", "save_render_png", "umbrella_profile", "umbrella_figure"]
 
 
 def depth_image(depth: np.ndarray, vmin: float | None = None, vmax: float | None = None,
@@ -159,3 +164,50 @@ def save_render_png(path: str | os.PathLike, frame: RGBDFrame, rendering: Render
                     title: str | None = None) -> Path:
     """`render_panels` written to ``path``."""
     return save_figure(render_panels(frame, rendering, title), path)
+
+
+def umbrella_profile(loss: str = "joint", edge: float = 0.8, n: int = 401) -> dict[str, np.ndarray | float]:
+    """The umbrella on a line x ∈ [0, 1]: occupied (y = 1) for x < 0.5, free beyond; one positive
+    [−0.1, ``edge``] that has grown into the free space, one negative [0.52, 1.1] that covers the
+    overgrowth; C = sigmoid(−σΦ) with the kit's σ. Returns x, y, O+, O−, O = relu(O+ − O−), the sample
+    loss mean (O − y)² (its value is the same under both readings) and, under ``loss``
+    (`csglab.losses.LOSSES`, through `csglab.losses.carved`), ``push`` = −n·∂L/∂O+ per point (the
+    positive's descent direction) and ``d_edge`` = ∂L/∂edge (> 0: descent pulls the overgrown edge back)."""
+    w = loss_weights(loss)
+    x = torch.linspace(0.0, 1.0, n, dtype=torch.float64)
+    y = (x < 0.5).to(x.dtype)
+    b = torch.tensor(float(edge), dtype=x.dtype, requires_grad=True)
+    c_pos = torch.sigmoid(-SIGMA * torch.maximum(-0.1 - x, x - b))
+    c_neg = torch.sigmoid(-SIGMA * torch.maximum(0.52 - x, x - 1.1))
+    c_pos.retain_grad()
+    occ, fix = carved(c_pos, c_neg, y, w)
+    loss_value = ((occ - y).square() + fix).mean()
+    loss_value.backward()
+    return {"x": x.numpy(), "y": y.numpy(), "o_pos": c_pos.detach().numpy(), "o_neg": c_neg.numpy(),
+            "o": occ.detach().numpy(), "loss": float(loss_value.detach()), "push": -n * c_pos.grad.numpy(),
+            "d_edge": float(b.grad)}
+
+
+def umbrella_figure(edge: float = 0.8) -> Figure:
+    """`umbrella_profile` under the paper's joint gradient (left) and the kit's split (right): the
+    occupancies, and the push descent gives the positive. Joint: under the negative the positive gets
+    no push, so its overgrowth stays hidden; split: it is pushed out of the free space."""
+    fig = Figure(figsize=(11, 3.4), layout="constrained")
+    names = {"joint": "paper's joint gradient", "split": "kit's split (default)"}
+    axes = fig.subplots(1, 2, sharey=True)
+    for ax, loss in zip(axes, LOSSES[::-1], strict=True):
+        p = umbrella_profile(loss, edge)
+        x = p["x"]
+        ax.fill_between(x, 0, p["y"], color="0.85", label="occupied (y = 1)")
+        ax.plot(x, p["o_pos"], "C0", label="O⁺ (positive)")
+        ax.plot(x, p["o_neg"], "C3--", label="O⁻ (negative)")
+        ax.plot(x, p["o"], "k", lw=2.5, alpha=0.6, label="O = relu(O⁺ − O⁻)")
+        push = p["push"] / 2  # −∂(O⁺ − y)²/∂O⁺ is at most 2 in size: scaled to [−1, 1]
+        ax.fill_between(x, 0, push, color="C2", alpha=0.45, label="push on the positive (−∂L/∂O⁺, scaled)")
+        ax.axhline(0, color="0.4", lw=0.5)
+        ax.set(xlabel="x along a ray", ylim=(-1.1, 1.15),
+               title=f"{names[loss]}: loss {p['loss']:.3f}, ∂L/∂(positive's edge) = {p['d_edge']:+.3f}")
+        ax.title.set_fontsize(9)
+    axes[0].legend(fontsize=7, loc="lower right")
+    fig.suptitle("the umbrella: a positive grown into free space, hidden by a negative", fontsize=10)
+    return fig

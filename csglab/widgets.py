@@ -1,9 +1,13 @@
 """Slider apps for the notebooks. Each app wraps a pure figure function (tests call that function).
 
     smoothing_app()   δ (blending sharpness) and σ (indicator slope) on a slice through a cuboid
+    fit_app(study)    one fit of a `csglab.faces.FaceStudy` (notebook 07): K_total, K−, faces, frame and
+                      the loss (the kit's split, or the paper's joint gradient, fitted on demand)
 """
 
 from __future__ import annotations
+
+from typing import TYPE_CHECKING
 
 import ipywidgets as widgets
 import matplotlib.pyplot as plt
@@ -12,7 +16,12 @@ import torch
 from matplotlib.figure import Figure
 
 from csglab.csg import AXES, slice_field
+from csglab.losses import LOSSES
 from csglab.primitives import SIGMA, Primitives
+from csglab.viz import face_label_image
+
+if TYPE_CHECKING:
+    from csglab.faces import FaceStudy
 
 
 def plot_slice(ax, prims: Primitives, field: str = "occupancy", axis: str = "z", value: float = 0.0,
@@ -88,3 +97,58 @@ def smoothing_app() -> widgets.interactive:
                                      description="σ (slope)", continuous_update=False),
         resolution=widgets.fixed(160),
     )
+
+
+def fit_figure(study: FaceStudy, k_total: int, k_neg: int, faces: int = 6, frame_index: int = 0,
+               loss: str = "split") -> Figure:
+    """One fit of ``study`` under ``loss`` (`csglab.faces.FaceStudy.fit`: "split" is the study's own,
+    "joint" is fitted on first use): its face-label image, its label count against the bound (bars, log
+    scale) and its depth error |d̂ − d|/d; a configuration the study lacks gets a figure saying so."""
+    fig = Figure(figsize=(11, 3.2), layout="constrained")
+    axes = fig.subplots(1, 3, width_ratios=[1.3, 0.7, 1.3])
+    fit = study.fit(k_total, k_neg, faces, frame_index, loss)
+    if fit is None:
+        for ax in axes:
+            ax.set_axis_off()
+        fig.suptitle(f"({k_total}, {k_neg}, {faces} faces) was not fitted in this study", fontsize=10)
+        return fig
+    (r, rend), frame = fit, study.frames[frame_index]
+    axes[0].imshow(face_label_image(rend.faces), interpolation="nearest")
+    axes[0].set_title(f"face labels ({int(r.n_face_labels)} distinct)", fontsize=9)
+    axes[0].set_axis_off()
+    axes[1].bar([0, 1], [r.n_face_labels, r.face_label_bound], color=["C0", "C3"])
+    axes[1].set_xticks([0, 1], ["measured", "bound"])
+    axes[1].set_yscale("log")
+    axes[1].set_title(f"{int(r.n_face_labels)} ≤ {int(r.face_label_bound)}", fontsize=9)
+    d = np.where(frame.valid, frame.depth, 1.0)
+    err = np.where(frame.valid, np.abs(rend.depth - d) / d, np.nan)
+    im = axes[2].imshow(err, cmap="magma", vmin=0, vmax=0.2, interpolation="nearest")
+    axes[2].set_title(f"|d̂ − d| / d: AbsRel {r.absrel:.4f}", fontsize=9)
+    axes[2].set_axis_off()
+    fig.colorbar(im, ax=axes[2], shrink=0.8)
+    seg = "" if np.isnan(r.seg_acc) else f", SegAcc {r.seg_acc:.3f}"
+    fig.suptitle(f"{study.result.frames[frame_index]}  K_total={k_total}, K−={k_neg}, {faces} faces, "
+                 f"{loss} loss: PP {int(r.pp)} (model {int(r.pp_model)}), PN {int(r.pn)} "
+                 f"(model {int(r.pn_model)}){seg}", fontsize=10)
+    return fig
+
+
+def fit_app(study: FaceStudy, frame_index: int = 0) -> widgets.interactive:
+    """Sliders for K_total, K− and faces over the fits of ``study``, a frame picker and a loss toggle:
+    each move redraws `fit_figure`; the study's own (split) fits redraw at once, a joint one is fitted
+    the first time it is asked for (one descent of the study's steps)."""
+    t = study.table
+    ks, fs, ns = (sorted(int(v) for v in t[c].unique()) for c in ("k_total", "faces", "k_neg"))
+    step = int(np.gcd.reduce(np.diff(ns))) if len(ns) > 1 else 1
+    frames = {name: i for i, name in enumerate(study.result.frames)}
+    names = {"split": "split (kit)", "joint": "joint (paper)"}
+    return widgets.interactive(
+        fit_figure, study=widgets.fixed(study),
+        k_total=widgets.SelectionSlider(options=ks, value=ks[0], description="K_total",
+                                        continuous_update=False),
+        k_neg=widgets.IntSlider(value=ns[min(1, len(ns) - 1)], min=ns[0], max=ns[-1], step=step,
+                                description="K−", continuous_update=False),
+        faces=widgets.SelectionSlider(options=fs, value=fs[0], description="faces", continuous_update=False),
+        frame_index=widgets.Dropdown(options=frames, value=frame_index, description="frame"),
+        loss=widgets.ToggleButtons(options=[(names[v], v) for v in LOSSES], value="split",
+                                   description="loss"))

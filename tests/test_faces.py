@@ -11,10 +11,11 @@ import pandas as pd
 import pytest
 import torch
 
-from csglab import faces
+from csglab import faces, widgets
 from csglab.csg import max_face_labels
 from csglab.data import load_sample
-from csglab.ensemble import PAPER_ZOO, parse_configs
+from csglab.ensemble import PAPER_ZOO, Config, parse_configs
+from csglab.losses import LossWeights
 from csglab.metrics import neg_per_pos
 from csglab.overlap import interactions, overlap_matrix, overlap_radius
 from csglab.primitives import Primitives, face_bias
@@ -221,14 +222,34 @@ def test_labels_at_fixed_k_pos_pairs_configurations_with_one_k_pos():
 
 
 def test_fit_figure_shows_count_against_bound(study):
-    fig = faces.fit_figure(study, 12, 4, 12)
+    fig = widgets.fit_figure(study, 12, 4, 12)
     r = study.row(12, 4, 12)
     assert f"{int(r.n_face_labels)} ≤ {int(r.face_label_bound)}" in [ax.get_title() for ax in fig.axes]
     assert "PP" in fig.get_suptitle() and len(fig.axes) == 4  # three panels and a colour bar
-    assert "not fitted" in faces.fit_figure(study, 24, 8).get_suptitle()
-    app = faces.fit_app(study)
+    assert "not fitted" in widgets.fit_figure(study, 24, 8).get_suptitle()
+    app = widgets.fit_app(study)
     names = {getattr(w, "description", "") for w in app.children}
-    assert {"K_total", "K−", "faces", "frame"} <= names
+    assert {"K_total", "K−", "faces", "frame", "loss"} <= names
+
+
+def test_study_fit_joint_differs_from_split_on_the_same_frame(study):
+    split, joint = study.fit(12, 4, 6, loss="split"), study.fit(12, 4, 6, loss="joint")
+    assert split[0].equals(study.row(12, 4, 6)) and split[1] is study.result.renderings[int(split[0].row)]
+    assert joint[0].absrel != split[0].absrel and not np.array_equal(joint[1].depth, split[1].depth)
+    assert joint[0].face_label_bound == split[0].face_label_bound and joint[0].pp_model == split[0].pp_model
+    assert study.fit(12, 4, 6, loss="joint") is joint  # fitted once, then kept
+    assert "joint loss" in widgets.fit_figure(study, 12, 4, 6, loss="joint").get_suptitle()
+    # the on-demand path is the sweep's: with the split's weights it reproduces the study's fit
+    again, _ = study.refit(Config(12, 4, 6), 0, LossWeights())
+    assert again.absrel == pytest.approx(split[0].absrel, rel=1e-4) and again.pp == split[0].pp
+    assert study.fit(24, 8, loss="joint") is None  # not in the study
+
+
+def test_study_fit_names_a_bad_loss(study):
+    with pytest.raises(ValueError, match="loss must be one of \\('split', 'joint'\\), got 'paper'"):
+        study.fit(12, 4, 6, loss="paper")
+    with pytest.raises(ValueError, match="got 'JOINT'"):
+        widgets.fit_figure(study, 12, 4, 6, loss="JOINT")
 
 
 def test_model_figure_marks_balance_and_choice():

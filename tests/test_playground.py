@@ -194,3 +194,34 @@ def test_network_start_from_a_zoo(tmp_path):
     assert not np.allclose(net.primitives.center.numpy(), rnd.primitives.center.numpy())
     app = playground_app(pg, show_3d=False)
     assert app.controls["start"].options == ("random", "network")
+
+
+def test_loss_toggle_joint_and_split_differ(pg):
+    split = pg.fit(Setting("room_000", 6, 2, 6, 15, 0))  # loss="split", the default
+    joint = pg.fit(Setting("room_000", 6, 2, 6, 15, 0, loss="joint"))
+    assert split.setting.loss == "split" and joint is not split and len({split.setting, joint.setting}) == 2
+    assert not np.allclose(split.primitives.center.numpy(), joint.primitives.center.numpy())
+    assert split.metrics["absrel"] != joint.metrics["absrel"]
+    assert "joint loss" in joint.setting.label
+    # without negatives both readings are one loss: the same fit
+    alone = [pg.fit(Setting("room_000", 4, 0, 6, 10, 0, loss=loss)).primitives for loss in ("split", "joint")]
+    assert np.allclose(alone[0].center.numpy(), alone[1].center.numpy(), atol=1e-5)
+
+
+def test_loss_must_be_split_or_joint(pg):
+    with pytest.raises(ValueError, match="loss must be one of \\('split', 'joint'\\), got 'paper'"):
+        check_setting(Setting("room_000", loss="paper"))
+    with pytest.raises(ValueError, match="got 'paper'"):
+        pg.fit(Setting("room_000", 4, 1, 6, 5, 0, loss="paper"))
+    from csglab.losses import JOINT, LossWeights, loss_weights
+    assert loss_weights("split") == LossWeights() and loss_weights("joint") == JOINT
+    with pytest.raises(ValueError, match="got 'Joint'"):
+        loss_weights("Joint")
+
+
+def test_app_loss_toggle_sets_the_setting(pg, tmp_path):
+    app = playground_app(pg, export_dir=tmp_path, steps=20, show_3d=False)
+    c = app.controls
+    assert c["loss"].value == "split" and app.setting().loss == "split"
+    c["loss"].value = "joint"
+    assert app.setting().loss == "joint" and "joint loss" in c["status"].value
