@@ -18,7 +18,7 @@ _spec.loader.exec_module(ckernels)
 class BuildKernels(build_ext):
     """build_ext for ctypes libraries: no ``PyInit_`` symbol to export, and none of Python's own CFLAGS that
     change the code (``-g``, ``-fwrapv``: signed overflow defined, which blocks some vectorisation), so the
-    kernels compile exactly as ``cc -O3 -march=native -ffast-math -fopenmp -Wall -Wextra -fPIC``."""
+    kernels compile exactly as ``cc`` with `csglab.ckernels.compile_flags` and ``-fPIC``."""
 
     def get_export_symbols(self, ext):
         return []
@@ -34,7 +34,7 @@ class BuildKernels(build_ext):
 # -ffast-math only when compiling (vectorised logf from glibc's libmvec; the sources use FLT_MAX, never inf,
 # and clamp exp's argument, so finite-math is safe); linking without it keeps crtfastmath (which would flush
 # denormals process-wide) out of the libraries.
-FLAGS = ["-O3", "-march=native", "-ffast-math", "-fopenmp", "-Wall", "-Wextra"]
+FLAGS = ckernels.compile_flags()
 KERNELS = [Extension(f"csglab._kernel_{name}", [f"csglab/kernels/{name}.c"],
                      depends=["csglab/kernels/build_cpu.h"],
                      define_macros=[("CSG_BUILD_CPU", f'"{ckernels.cpu_tag()}"')], extra_compile_args=FLAGS,

@@ -2,7 +2,7 @@
 
 ``pip install`` (``make lab`` / ``make test`` run it) builds each source of ``csglab/kernels/`` — ``scan.c``
 (`csglab._cscan`), ``metrics.c`` (`csglab._cmetrics`), ``trace.c`` (`csglab._ctrace`) — as an optional
-setuptools ``Extension`` (``setup.py``: ``-O3 -march=native -ffast-math -fopenmp -Wall -Wextra``) into a
+setuptools ``Extension`` (``setup.py``, with `compile_flags`) into a
 plain shared library beside the package, ``csglab/_kernel_<name>.<EXT_SUFFIX>``. Each library says which
 CPU it was built for (``csg_build_cpu()``, `cpu_tag`). `load` returns None, and the caller uses its torch
 path, when the library is missing (no compiler at install time), was built on another CPU (a
@@ -22,7 +22,7 @@ import platform
 import warnings
 from pathlib import Path
 
-__all__ = ["KERNELS", "cpu_tag", "library_path", "load"]
+__all__ = ["KERNELS", "compile_flags", "cpu_tag", "library_path", "load"]
 
 KERNELS: dict[str, tuple[str, ...]] = {
     "scan": ("csg_scan", "csg_epoch"),
@@ -32,6 +32,16 @@ KERNELS: dict[str, tuple[str, ...]] = {
 """Each kernel source (``csglab/kernels/<name>.c``) and the functions its library exports (all return int)."""
 
 _WARNED: set[str] = set()
+
+
+def compile_flags() -> list[str]:
+    """The kernels' compiler flags (``setup.py``): ``-O3 -march=native -ffast-math -fopenmp -Wall -Wextra``,
+    and on x86-64 ``-mprefer-vector-width=512`` (GCC and Clang otherwise keep AVX-512 CPUs to 256-bit vectors;
+    the scan measured 1.16x faster with 512)."""
+    flags = ["-O3", "-march=native", "-ffast-math", "-fopenmp", "-Wall", "-Wextra"]
+    if platform.machine().lower() in ("x86_64", "amd64"):
+        flags.append("-mprefer-vector-width=512")
+    return flags
 
 
 def cpu_tag() -> str:

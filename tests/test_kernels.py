@@ -56,10 +56,11 @@ def test_a_library_built_for_another_cpu_is_not_loaded(monkeypatch):
 @pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler")
 @pytest.mark.parametrize("source", KERNELS, ids=lambda p: p.name)
 def test_kernels_compile_without_warnings(source, tmp_path):
+    from csglab import ckernels
+
     cc = shutil.which("cc") or shutil.which("gcc")
-    out = subprocess.run([cc, "-O3", "-march=native", "-ffast-math", "-fopenmp", "-Wall", "-Wextra", "-fPIC",
-                          "-c", str(source), "-o", str(tmp_path / "k.o")], capture_output=True, text=True,
-                         timeout=120)
+    cmd = [cc, *ckernels.compile_flags(), "-fPIC", "-c", str(source), "-o", str(tmp_path / "k.o")]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and "warning" not in out.stderr, out.stderr
 
 

@@ -33,7 +33,26 @@ static inline float exp_fast(float x) {
     return p * scale;
 }
 
-#define LANES 32  /* points per block (two AVX-512 vectors): 16 scanned 15-20 % slower */
+/* log s for a positive normal float s to ~1 ulp, branch-free (inlined and vectorised like exp_fast):
+   s = 2^e m with m in [sqrt(1/2), sqrt(2)), log m = 2 atanh(t) = 2 (t + t^3/3 + ... + t^9/9) with
+   t = (m - 1) / (m + 1), |t| <= 0.172 (truncation error 2 t^11 / 11 < 1e-9). */
+static inline float log_fast(float s) {
+    int32_t bits;
+    __builtin_memcpy(&bits, &s, sizeof bits);
+    int32_t e = ((bits >> 23) & 0xff) - 127;
+    bits = (bits & 0x007fffff) | 0x3f800000;
+    float m;
+    __builtin_memcpy(&m, &bits, sizeof m);
+    int big = m > 1.41421356f;
+    m = big ? 0.5f * m : m;
+    e += big;
+    float t = (m - 1.f) / (m + 1.f), t2 = t * t;
+    float p = t2 * (1.f / 9.f) + 1.f / 7.f;
+    p = p * t2 + 1.f / 5.f; p = p * t2 + 1.f / 3.f; p = p * t2 + 1.f;
+    return 2.f * t * p + (float)e * 0.693147180559945f;
+}
+
+#define LANES 64  /* points per block (four AVX-512 vectors): 32 scanned 1.27x slower, 128 no faster */
 #define FMAX 64
 #define CLAMP80(u) ((u) > 80.f ? 80.f : ((u) < -80.f ? -80.f : (u)))
 
@@ -48,21 +67,31 @@ static void top_insert(float *v, int32_t *ix, int G, float val, int32_t idx) {
 /* Gradient buffer of one term: dn (K*F*3), db (K*F), dd (K). */
 #define GRAD_SIZE(K, F) ((int64_t)(K) * (F) * 4 + (K))
 
-/* Add gphi * dphi_k/dtheta to a gradient buffer g for one point (x, y, z) with phi_k's softmax
-   weights w_i and halfspaces h_i (stride LANES): dphi/dn_i = w_i x, dphi/db_i = w_i,
-   dphi/ddelta = sum_i w_i (h_i - phi) / delta. */
-static inline void add_grad(double *g, int K, int F, int k, float gphi, const float *w, const float *h,
-                            float phi, float dk, float x, float y, float z) {
-    float dd = 0.f;
+/* Add sum_l gl[l] dphi_k/dtheta (x_l) to a gradient buffer g (K*F*3 normals, K*F bias, K delta) with
+   phi_k's weights w_i (softmax_i = w_i / s, the 1 / s folded into gl) and halfspaces h_i of a block:
+   dphi/dn_i = softmax_i x, dphi/db_i = softmax_i, dphi/ddelta = sum_i softmax_i (h_i - phi) / delta. */
+static void add_grad_block(double *g, int K, int F, int k, const float *gl, const float *W, const float *H,
+                           const float *phi, float dk, const float *x, const float *y, const float *z) {
+    float gdk = 0.f;
     for (int i = 0; i < F; i++) {
-        float gw = gphi * w[i * LANES];
+        const float *wi = W + ((int64_t)k * F + i) * LANES, *hi = H + ((int64_t)k * F + i) * LANES;
+        float sx = 0.f, sy = 0.f, sz = 0.f, sb = 0.f, sd = 0.f;
+        #pragma omp simd reduction(+:sx, sy, sz, sb, sd)
+        for (int l = 0; l < LANES; l++) {
+            float gw = gl[l] * wi[l];
+            sx += gw * x[l]; sy += gw * y[l]; sz += gw * z[l]; sb += gw;
+            sd += gw * (hi[l] - phi[l]);
+        }
         double *g3 = g + ((int64_t)k * F + i) * 3;
-        g3[0] += gw * x; g3[1] += gw * y; g3[2] += gw * z;
-        g[(int64_t)K * F * 3 + (int64_t)k * F + i] += gw;
-        dd += gw * (h[i * LANES] - phi);
+        g3[0] += sx; g3[1] += sy; g3[2] += sz;
+        g[(int64_t)K * F * 3 + (int64_t)k * F + i] += sb;
+        gdk += sd;
     }
-    g[(int64_t)K * F * 4 + k] += dd / dk;
+    g[(int64_t)K * F * 4 + k] += gdk / dk;
 }
+
+/* Gradient buffer of one term: dn (K*F*3), db (K*F), dd (K). */
+#define GRAD_SIZE(K, F) ((int64_t)(K) * (F) * 4 + (K))
 
 /* S primitive sets over the same points (an ensemble's models on one frame): set s has set_k[s]
    primitives, its set_kpos[s] positives first; nrm, bias, delta, ctr, the top / nearest lists hold the
@@ -99,10 +128,13 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
         for (int64_t j = 0; j < 4 * Rall; j++) gs_all[j] = 0.0;
         /* per block of LANES points and every primitive k of a set: halfspaces H, softmax weights W, phi,
            C, dC, 1 / sum of W */
-        float *H = malloc(sizeof(float) * Kmax * F * LANES), *W = malloc(sizeof(float) * Kmax * F * LANES);
+        /* zeroed: a lane no primitive ever wrote holds 0, not NaN, and 0 coefficients keep the sums finite */
+        float *H = calloc((size_t)Kmax * F * LANES, sizeof(float));
+        float *W = calloc((size_t)Kmax * F * LANES, sizeof(float));
         float *PHI = malloc(sizeof(float) * Kmax * LANES), *CK = malloc(sizeof(float) * Kmax * LANES);
         float *DC = malloc(sizeof(float) * Kmax * LANES), *SINV = malloc(sizeof(float) * Kmax * LANES);
-        if (!H || !W || !PHI || !CK || !DC || !SINV) {
+        char *wins = calloc((size_t)Kmax, 1);  /* primitives that win a lane of the block with dC != 0 */
+        if (!H || !W || !PHI || !CK || !DC || !SINV || !wins) {
             #pragma omp atomic write
             failed = 1;
         }
@@ -232,7 +264,7 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
                 }
                 #pragma omp simd
                 for (int l = 0; l < LANES; l++) {
-                    phi[l] = m[l] + logf(s[l]) * inv;
+                    phi[l] = m[l] + log_fast(s[l]) * inv;
                     float u = CLAMP80(sigma * phi[l]);
                     float eu = exp_fast(u), ck = 1.0f / (1.0f + eu);
                     c[l] = ck;
@@ -276,9 +308,16 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
                s 2 (O+ - y) dC+/dphi (the positives' own error, as if there were no negatives).
                Hidden (with negatives): sum over free points with y = 0 under a negative (O- > 1/2) of
                O+^2, its gradient through O+ only. */
+            /* per lane, the gradient coefficients dL/dphi / s of its positive and negative winners, into
+               the free or the surface term (cpf / cps, cnf / cns) and the hidden term (chd); then summed
+               per primitive over the block's lanes it wins */
+            float cpf[LANES], cps[LANES], cnf[LANES], cns[LANES], chd[LANES];
+            for (int l = 0; l < LANES; l++) cpf[l] = cps[l] = cnf[l] = cns[l] = chd[l] = 0.f;
             for (int l = 0; l < nl; l++) {
                 int kp = ap[l], kn = an[l];
                 float cp = CK[kp * LANES + l], cn = K > kpos ? CK[kn * LANES + l] : 0.f;
+                wins[kp] |= DC[kp * LANES + l] != 0.f;
+                if (K > kpos) wins[kn] |= DC[kn * LANES + l] != 0.f;
                 float o = cp, dop = 1.f, don = 0.f;
                 if (K > kpos && carve == 1) { o = cp * (1.f - cn); dop = 1.f - cn; don = -cp; }
                 else if (K > kpos) { o = cp - cn; dop = o > 0.f; don = -dop; o = o > 0.f ? o : 0.f; }
@@ -286,24 +325,34 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
                 int fr = isfree[base + l] > 0.5f;
                 val[fr ? 0 : 1] += (double)r * r;
                 val[5] += (o >= 0.5f) != (yl >= 0.5f);  /* misclassified (S->R's score) */
-                double *g = gs + (fr ? 0 : R);
-                for (int set = 0; set < (K > kpos ? 2 : 1); set++) {
-                    int k = set ? kn : kp;
-                    float gr = set ? r * don : (K > kpos ? (1.f - split) * r * dop + split * (cp - yl) : r);
-                    float gphi = 2.0f * gr * DC[k * LANES + l] * SINV[k * LANES + l];
-                    if (gphi != 0.f)
-                        add_grad(g, K, F, k, gphi, W + (int64_t)k * F * LANES + l,
-                                 H + (int64_t)k * F * LANES + l, PHI[k * LANES + l], delta[k],
-                                 x[l], y[l], z[l]);
-                }
+                float gr = K > kpos ? (1.f - split) * r * dop + split * (cp - yl) : r;
+                (fr ? cpf : cps)[l] = 2.0f * gr * DC[kp * LANES + l] * SINV[kp * LANES + l];
+                if (K > kpos)
+                    (fr ? cnf : cns)[l] = 2.0f * r * don * DC[kn * LANES + l] * SINV[kn * LANES + l];
                 if (K > kpos && fr && yl <= 0.5f && cn > 0.5f) {
                     val[4] += (double)cp * cp;
-                    float gphi = 2.0f * cp * DC[kp * LANES + l] * SINV[kp * LANES + l];
-                    if (gphi != 0.f)
-                        add_grad(gs + 3 * R, K, F, kp, gphi, W + (int64_t)kp * F * LANES + l,
-                                 H + (int64_t)kp * F * LANES + l, PHI[kp * LANES + l], delta[kp],
-                                 x[l], y[l], z[l]);
+                    chd[l] = 2.0f * cp * DC[kp * LANES + l] * SINV[kp * LANES + l];
                 }
+            }
+            for (int k = 0; k < K; k++) {
+                if (!wins[k]) continue;
+                wins[k] = 0;
+                const int pos = k < kpos;
+                const int32_t *win = pos ? ap : an;
+                const float *cf = pos ? cpf : cnf, *cs = pos ? cps : cns;
+                float gf[LANES], gsu[LANES], gh[LANES];
+                int af = 0, as = 0, ah = 0;
+                #pragma omp simd reduction(|:af, as, ah)
+                for (int l = 0; l < LANES; l++) {
+                    int mine = win[l] == k;
+                    gf[l] = mine ? cf[l] : 0.f; gsu[l] = mine ? cs[l] : 0.f;
+                    gh[l] = mine && pos ? chd[l] : 0.f;
+                    af |= gf[l] != 0.f; as |= gsu[l] != 0.f; ah |= gh[l] != 0.f;
+                }
+                const float *phk = PHI + k * LANES;
+                if (af) add_grad_block(gs, K, F, k, gf, W, H, phk, delta[k], x, y, z);
+                if (as) add_grad_block(gs + R, K, F, k, gsu, W, H, phk, delta[k], x, y, z);
+                if (ah) add_grad_block(gs + 3 * R, K, F, k, gh, W, H, phk, delta[k], x, y, z);
             }
             /* pass 3, overlap: sum_x relu(S(x) - tau)^2 per set (the caller divides by N) and its
                exact gradient, dL/dphi_k = 2 (S - tau) dC_k/dphi_k, for every k of the set. */
@@ -325,24 +374,7 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
                     int act = 0;
                     #pragma omp simd reduction(|:act)
                     for (int l = 0; l < LANES; l++) { gl[l] = on[l] * dc[l] * si[l]; act |= gl[l] != 0.f; }
-                    if (!act) continue;
-                    float gdk = 0.f;
-                    for (int i = 0; i < F; i++) {
-                        const float *wi = W + ((int64_t)k * F + i) * LANES;
-                        const float *hi = H + ((int64_t)k * F + i) * LANES;
-                        float sx = 0.f, sy = 0.f, sz = 0.f, sb = 0.f, sd = 0.f;
-                        #pragma omp simd reduction(+:sx, sy, sz, sb, sd)
-                        for (int l = 0; l < LANES; l++) {
-                            float gw = gl[l] * wi[l];
-                            sx += gw * x[l]; sy += gw * y[l]; sz += gw * z[l]; sb += gw;
-                            sd += gw * (hi[l] - phi[l]);
-                        }
-                        double *g3 = g + ((int64_t)k * F + i) * 3;
-                        g3[0] += sx; g3[1] += sy; g3[2] += sz;
-                        g[(int64_t)K * F * 3 + (int64_t)k * F + i] += sb;
-                        gdk += sd;
-                    }
-                    g[(int64_t)K * F * 4 + k] += gdk / delta[k];
+                    if (act) add_grad_block(g, K, F, k, gl, W, H, phi, delta[k], x, y, z);
                 }
             }
             if (S == 1)
@@ -352,7 +384,7 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
                 }
             }  /* sets */
         }
-        free(H); free(W); free(PHI); free(CK); free(DC); free(SINV);
+        free(H); free(W); free(PHI); free(CK); free(DC); free(SINV); free(wins);
         FTZ_OFF();
     }
     free(koff); free(roff);
