@@ -220,17 +220,15 @@ def run_fit(args: argparse.Namespace) -> int:
     t_start = time.perf_counter()
     out = _check_out(args, FIT_FILES)
     if args.checkpoint:  # a missing, corrupt or mismatched checkpoint is refused before any work
-        from csglab.net import load_checkpoint
+        from csglab.net import load_model, network_start
 
-        load_checkpoint(args.checkpoint, args.k_total, args.k_neg, args.faces)
+        model, config = load_model(args.checkpoint, args.k_total, args.k_neg, args.faces, device="cpu")
     frame, source = _load_frame(args)
     device = torch.device(args.device)
     samples = make_samples(frame, n_free=args.n_free, seed=args.seed)
     args.steps = args.steps or (200 if args.checkpoint else 1000)
     if args.checkpoint:  # network start (csglab.net); its unpolished metrics go into metrics.json
-        from csglab.net import network_start
-
-        start, unpolished = network_start(args.checkpoint, frame, args.k_total, args.k_neg, args.faces)
+        start, unpolished = network_start(model, config, frame)
     else:
         start = random_start(args.k_total, args.k_neg, args.faces, seed=args.seed, samples=samples)
     fit = polish(start.to(device), samples.to(device), steps=args.steps, seed=args.seed,
@@ -300,7 +298,7 @@ def run_ensemble(args: argparse.Namespace) -> int:
     from csglab.viz import save_figure
 
     t_start = time.perf_counter()
-    configs = cliargs.configs(args.configs) if isinstance(args.configs, str) else args.configs
+    configs = args.configs
     args.zoo = cliargs.zoo(args.zoo)
     frame, source = _load_frame(args)
     out = _check_out(args, ENSEMBLE_FILES)

@@ -304,7 +304,7 @@ def evaluate_figure(rows: list[dict[str, Any]]) -> Any:
     if df.empty:
         raise ValueError("no evaluated frames in these rows")
     configs = list(dict.fromkeys(df.config))
-    fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4))
+    fig, (a, b) = plt.subplots(1, 2, figsize=(13, 4))
     x = np.arange(len(configs))
     for j, (flag, label) in enumerate((("r2s", "pos+neg R→S"), ("s2r", "pos+neg S→R"))):
         counts = df[df[flag]].config.value_counts()
@@ -320,7 +320,7 @@ def evaluate_figure(rows: list[dict[str, Any]]) -> Any:
         if paper:
             b.plot(*zip(*paper, strict=True), "s--", color=color, alpha=0.6, label=f"paper, K_total {k}")
     b.set(xlabel="K−", ylabel="AbsRel (mean over frames)", title="(b) per configuration")
-    b.legend(fontsize=8)
+    b.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # beside the curves, never over them
     fig.tight_layout()
     return fig
 
@@ -387,7 +387,7 @@ def run(args: argparse.Namespace) -> int:
     from csglab.ddp import distributed
     from csglab.viz import save_figure
 
-    configs = cliargs.configs(args.configs) if isinstance(args.configs, str) else args.configs
+    configs = args.configs
     zoo = cliargs.zoo(args.zoo)
     sources = _sources(args)
     local = max(1, int(os.environ.get("LOCAL_WORLD_SIZE", "1")))

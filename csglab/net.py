@@ -342,14 +342,13 @@ def predict_start(model: PrimitiveNet | str | os.PathLike, frame: RGBDFrame,
     return prims
 
 
-def network_start(checkpoint: str | os.PathLike, frame: RGBDFrame, k_total: int | None = None,
-                  k_neg: int | None = None, faces: int | None = None) -> tuple[Primitives, dict[str, Any]]:
-    """For ``fit --checkpoint``: the network's primitives for ``frame`` (checked against the asked
-    (k_total, k_neg, faces) where given) and the metrics of this unpolished prediction
-    (`csglab.metrics.score`, keys prefixed by nothing; the caller stores them under ``"unpolished"``)."""
+def network_start(model: PrimitiveNet, config: dict[str, Any], frame: RGBDFrame
+                  ) -> tuple[Primitives, dict[str, Any]]:
+    """For ``fit --checkpoint``: a loaded model's (`load_model`) primitives for ``frame``, at the size it
+    was trained at (``config["size"]``), and the metrics of this unpolished prediction
+    (`csglab.metrics.score`; the caller stores them under ``"unpolished"``)."""
     from csglab.metrics import score
 
-    model, cfg = load_model(checkpoint, k_total, k_neg, faces, device="cpu")
-    prims = predict_start(model, frame, _trained_size(cfg))
+    prims = predict_start(model, frame, _trained_size(config))
     metrics, _ = score(prims, frame, normalise(point_cloud(frame)[0]))
     return prims, metrics
