@@ -113,6 +113,18 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
         Kmax = set_k[s] > Kmax ? set_k[s] : Kmax;
     }
     int64_t Kall = koff[S], Rall = roff[S];
+    /* per primitive, max_i |n_i| (the Lipschitz constant of its halfspaces, for the far-block bound) */
+    float *nlen = malloc(sizeof(float) * (Kall > 0 ? Kall : 1));
+    if (!nlen) { free(koff); free(roff); return -2; }
+    for (int64_t k = 0; k < Kall; k++) {
+        float nmax = 0.f;
+        for (int i = 0; i < F; i++) {
+            const float *nv = nrm_all + (k * F + i) * 3;
+            float nn = nv[0] * nv[0] + nv[1] * nv[1] + nv[2] * nv[2];
+            nmax = nn > nmax ? nn : nmax;
+        }
+        nlen[k] = sqrtf(nmax);
+    }
     int failed = 0;
     #pragma omp parallel num_threads(nthreads)
     {
@@ -174,7 +186,7 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
                 bp[l] = FLT_MAX; bn[l] = FLT_MAX; sp[l] = 0.f; sn[l] = 0.f; ap[l] = 0; an[l] = kpos;
                 /* negatives' guide points (neg_guide): 0 free (y = 0), 1 occupied (y = 1), 2 free points
                    the positives cover (O+ > 1/2: set below, once the positives are scanned) */
-                float yl = lab[base + l];
+                float yl = lab[base + (l < nl ? l : 0)];  /* padding lanes read a real point */
                 gn[l] = l < nl && (neg_guide == 1 ? yl > 0.5f : neg_guide == 0 && yl <= 0.5f);
                 guide_neg |= gn[l] > 0.5f;
             }
@@ -203,14 +215,12 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
                    below); if moreover no guide point can enter the top-G (mb >= worst) nor come nearer
                    the centre than the nearest so far, nothing of k is evaluated on it: phi = mb (it
                    only ranks primitives that are all far), C = dC = 0 (nothing is added to S). */
-                float mb = -FLT_MAX, nmax = 0.f;
+                float mb = -FLT_MAX;
                 for (int i = 0; i < F; i++) {
                     float hb = nk[3 * i] * bx + nk[3 * i + 1] * by + nk[3 * i + 2] * bz + bk[i];
-                    float nn = nk[3 * i] * nk[3 * i] + nk[3 * i + 1] * nk[3 * i + 1]
-                               + nk[3 * i + 2] * nk[3 * i + 2];
-                    mb = hb > mb ? hb : mb; nmax = nn > nmax ? nn : nmax;
+                    mb = hb > mb ? hb : mb;
                 }
-                mb -= sqrtf(nmax) * rb;
+                mb -= nlen[k0 + k] * rb;
                 if (sigma * mb > 20.f) {
                     float dcb = sqrtf((bx - cx) * (bx - cx) + (by - cy) * (by - cy)
                                       + (bz - cz) * (bz - cz)) - rb;
@@ -387,7 +397,7 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
         free(H); free(W); free(PHI); free(CK); free(DC); free(SINV); free(wins);
         FTZ_OFF();
     }
-    free(koff); free(roff);
+    free(koff); free(roff); free(nlen);
     return failed ? -2 : 0;
 }
 
