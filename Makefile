@@ -58,7 +58,7 @@ lint: $(STAMP)
 
 # the speed benchmarks, one JSON line each, also appended to bench/results/speed.jsonl (see bench/README.md;
 # the studies -- bench_descent, bench_negatives, bench_faces, bench_ensemble --study -- run for hours: by hand)
-SPEED_BENCHES := data polish render score ensemble train playground regression
+SPEED_BENCHES := data scan polish render score ensemble train playground regression
 bench: $(STAMP)
 	@for b in $(SPEED_BENCHES); do echo "== bench/bench_$$b.py" >&2; \
 		out=$$(OMP_WAIT_POLICY=PASSIVE $(BIN)/python bench/bench_$$b.py) || exit 1; \

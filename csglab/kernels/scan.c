@@ -52,6 +52,15 @@ static inline float log_fast(float s) {
     return 2.f * t * p + (float)e * 0.693147180559945f;
 }
 
+/* bench/bench_scan.py builds a copy with -DCSG_COUNT to count the (block, primitive) pairs: skipped by the
+   bounding-sphere test, far after the halfspaces, evaluated in full (exponentials). */
+#ifdef CSG_COUNT
+int64_t csg_count[3];
+#define COUNT(i) __atomic_fetch_add(&csg_count[i], 1, __ATOMIC_RELAXED)
+#else
+#define COUNT(i)
+#endif
+
 #define LANES 64  /* points per block (four AVX-512 vectors): 32 scanned 1.27x slower, 128 no faster */
 #define FMAX 64
 #define CLAMP80(u) ((u) > 80.f ? 80.f : ((u) < -80.f ? -80.f : (u)))
@@ -231,6 +240,7 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
                             bb[l] = better ? mb : bb[l]; aa[l] = better ? k : aa[l];
                             phi[l] = mb; c[l] = 0.f; dc[l] = 0.f; SINV[k * LANES + l] = 0.f;
                         }
+                        COUNT(0);
                         continue;
                     }
                 }
@@ -258,6 +268,7 @@ int csg_scan(int n, const float *pts, const float *lab, const float *isfree, int
                     mg = mm < mg ? mm : mg;
                 }
                 int far = sigma * mlo > 20.f && mg >= worst;
+                COUNT(far ? 1 : 2);
                 if (far) {
                     #pragma omp simd
                     for (int l = 0; l < LANES; l++) {
