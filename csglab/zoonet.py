@@ -44,7 +44,7 @@ from torch import Tensor, nn
 from csglab import _cscan
 from csglab.atomic import atomic_path, write_bytes
 from csglab.ensemble import PAPER_ZOO, Config, check_zoo
-from csglab.losses import JOINT, LossWeights, loss_terms, loss_terms_sets
+from csglab.losses import LOSSES, LossWeights, loss_terms, loss_terms_sets, loss_weights
 from csglab.net import PrimitiveNet, library_versions, pick_device
 from csglab.scenes import SceneSet
 from csglab.train import TrainConfig, _autocast, _scene_set, make_batch, template_start
@@ -56,8 +56,9 @@ SHARED_DECODER = (1048, 1048, 1024)
 """The shared trunk's hidden sizes (the paper's [1048, 1048, 2048] with a 1024-unit last layer)."""
 ZOO_FORMAT = "csglab.shared_zoo"
 ZOO_VERSION = 1
-READINGS = {"split": LossWeights(), "joint": JOINT}
-"""The loss readings a zoo can be trained under: the kit's split default and the paper's joint gradient."""
+READINGS = {name: loss_weights(name) for name in LOSSES}
+"""The loss readings a zoo can be trained under (`csglab.losses.loss_weights`): the kit's split default and
+the paper's joint gradient."""
 PRETRAINED = Path(__file__).parent / "pretrained" / "zoo.pt"
 
 
@@ -69,9 +70,7 @@ def pretrained_path() -> Path:
 
 def reading_weights(reading: str) -> LossWeights:
     """The `LossWeights` of a named reading (`READINGS`), ValueError naming the choices otherwise."""
-    if reading not in READINGS:
-        raise ValueError(f"loss reading must be one of {sorted(READINGS)}, got {reading!r}")
-    return READINGS[reading]
+    return loss_weights(reading)
 
 
 class SharedZooNet(nn.Module):
