@@ -243,7 +243,7 @@ def normalise(points: np.ndarray) -> Normalisation:
 
 
 def gt_normals(frame: RGBDFrame, step: int = 1, max_rel_jump: float = 0.1) -> np.ndarray:
-    """Normals from point-cloud image gradients (paper Sec. Metrics, as Vavilala et al.).
+    """Normals from point-cloud image gradients (Vavilala et al.'s method, named in paper Sec. LAION Results).
 
     With P the back-projected point image, ``n = normalise(dP/dv x dP/du)`` using central
     differences over ``step`` pixels, falling back to one-sided differences at holes and
