@@ -63,7 +63,8 @@ if TYPE_CHECKING:
 
     from csglab.render import Rendering
 
-__all__ = ["PAPER_RATIO", "PAPER_EXAMPLES", "PAPER_TABLES", "interaction_model", "balanced_k_neg",
+__all__ = ["PAPER_RATIO", "PAPER_EXAMPLES", "PAPER_TABLES", "PAPER_R2S", "interaction_model",
+           "balanced_k_neg",
            "sweep_configs", "face_table", "FaceStudy", "sweep", "read_log",
            "summary", "optimum", "optimum_spread", "paper_optimum", "carving_gain", "compare_faces",
            "model_figure", "model_app", "labels_figure", "interactions_figure", "ratio_figure"]
@@ -77,7 +78,10 @@ PAPER_TABLES: dict[str, dict[tuple[int, int], float]] = {
     name: {tuple(int(v) for v in key.split(":")): value for key, value in table.items()}
     for name, table in json.loads(_TABLES_FILE.read_text())["tables"].items()}
 """The paper's single-model rows, (K_total, K−) → value (supp. Tables nyu_full, laion_6_full,
-laion_12_full). Their pos+neg R→S ensembles: NYUv2 0.0417; LAION 6 faces 0.0193, 12 faces 0.0178."""
+laion_12_full). Their pos+neg R→S ensembles: `PAPER_R2S`."""
+PAPER_R2S = {"nyu_full (AbsRel, 6 faces)": 0.0417, "laion_6_full (AbsRel, 6 faces)": 0.0193,
+             "laion_12_full (AbsRel, 12 faces)": 0.0178}
+"""The paper's pos+neg R→S ensembles' AbsRel (supp. Tables nyu_full, laion_6_full, laion_12_full)."""
 
 
 def _check_counts(k_total: int, k_neg: int) -> None:

@@ -123,6 +123,12 @@ LOSSES = ("split", "joint")
 default) and the paper's joint gradient (`JOINT`)."""
 
 
+LOSS_NAMES = {"split": "the kit's default (split gradient, negatives guided by the free samples "
+                       "the positives cover)",
+              "joint": "the paper's reading (joint gradient, negatives guided by all free samples)"}
+"""What each of `LOSSES` changes, in words: the two differ in the gradient *and* the negatives' guides."""
+
+
 def loss_weights(loss: str) -> LossWeights:
     """The `LossWeights` of a reading named in `LOSSES`: "split" → `LossWeights()`, "joint" → `JOINT`.
     Raises ValueError naming any other value."""

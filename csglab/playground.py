@@ -408,8 +408,10 @@ def playground_app(playground: Playground | None = None, export_dir: str | Path 
         "loss": W.ToggleButtons(options=[("split (kit)", "split"), ("joint (paper)", "joint")],
                                 value="split", description="loss",
                                 style={"description_width": "70px", "button_width": "100px"},
-                                tooltips=["positives descend on their own error (the kit's default)",
-                                          "every primitive descends on the joint error (the paper's)"]),
+                                tooltips=["split gradient; negatives guided by the free samples "
+                                          "the positives cover (the kit's default)",
+                                          "joint gradient; negatives guided by all free "
+                                          "samples (the paper's)"]),
         "fit": W.Button(description="Fit", button_style="primary"),
         "progress": W.IntProgress(0, min=0, max=1, description="", layout=W.Layout(width="260px")),
         "status": W.HTML(""),

@@ -148,3 +148,48 @@ def fit_shape(target: Primitives, samples: Samples, k_pos: int, k_neg: int = 0, 
     else:
         start = random_start(k_pos + k_neg, k_neg, 6, seed=seed, samples=samples, size=(0.1, 0.35))
     return polish(start, samples, steps=steps, seed=seed, weights=weights, progress=progress)
+
+
+def slice_figure(shapes: list[tuple[str, Primitives]], z: float = 0.25, target: Primitives | None = None,
+                 view: tuple[float, float] = (-0.6, 0.6), title: str = ""):
+    """One panel per (name, primitives): the occupancy slice at height ``z``, cropped to ``view`` (x and y),
+    with ``target``'s surface {O = 0.5} in red where given (notebook 03)."""
+    import matplotlib.pyplot as plt
+
+    ext = (-0.6, 0.6, -0.6, 0.6)
+    fig, axes = plt.subplots(1, len(shapes), figsize=(3.2 * len(shapes), 3.2), squeeze=False)
+    for ax, (name, p) in zip(axes[0], shapes, strict=True):
+        ax.imshow(slice_occupancy(p, z=z, resolution=240), origin="lower", extent=ext, cmap="gray_r",
+                  vmin=0, vmax=1)
+        if target is not None:
+            ax.contour(np.linspace(-0.6, 0.6, 200), np.linspace(-0.6, 0.6, 200), slice_occupancy(target, z),
+                       [0.5], colors="r", linewidths=0.8)
+        ax.set(title=name, xlim=view, ylim=view, xticks=[], yticks=[])
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def error_figure(k_pos: list[int], iou_pos: dict, err_pos: dict, iou_mixed: float, err_mixed: float,
+                 slope: float):
+    """Notebook 03's two log–log panels: 1 − IoU and the rounded concave region's distance error of the
+    positives-only fits against K+, the 1 + 1 fit as a star, with the fitted slope and 1/K+ for scale."""
+    import matplotlib.pyplot as plt
+
+    ks = np.asarray(k_pos, float)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, pos, mix, what in ((axes[0], [1 - iou_pos[k] for k in k_pos], 1 - iou_mixed, "1 − IoU"),
+                               (axes[1], [err_pos[k] for k in k_pos], err_mixed, "mean distance")):
+        ax.loglog(ks, pos, "o-", label="positives only")
+        ax.loglog([2], [mix], "r*", ms=14, label="1 positive + 1 negative")
+        ax.set(xlabel="number of primitives", ylabel=what)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[1].loglog(ks, err_pos[k_pos[0]] * (ks / ks[0]) ** slope, "k--", lw=0.8,
+                   label=f"fit: error ∝ $K_+^{{{slope:.2f}}}$")
+    axes[1].loglog(ks, err_pos[k_pos[0]] * ks[0] / ks, ":", c="gray", label="$1/K_+$")
+    axes[0].set_title("volume error")
+    axes[1].set_title("rounded concave region: distance error")
+    for ax in axes:
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig

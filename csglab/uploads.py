@@ -14,7 +14,7 @@ from PIL import Image
 from csglab.atomic import write_bytes
 from csglab.data import Camera, RGBDFrame, load_rgbd
 
-__all__ = ["frame_from_uploads"]
+__all__ = ["frame_from_uploads", "broken_uploads"]
 
 
 def _image(data: bytes, what: str) -> Image.Image:
@@ -71,3 +71,19 @@ def frame_from_uploads(rgb: bytes, depth: bytes, camera: bytes, name: str = "upl
             return load_rgbd(folder / "rgb.img", folder / "depth.png", folder / "camera.json", name=name)
         except ValueError as e:
             raise ValueError(str(e).replace(str(folder) + "/", "")) from None
+
+
+def _png(array: np.ndarray) -> bytes:
+    buf = io.BytesIO()
+    Image.fromarray(array).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def broken_uploads(rgb: bytes, depth: bytes, camera: bytes) -> dict[str, tuple[bytes, bytes, bytes]]:
+    """Three broken variants of a good upload (notebook 08's bad-input demo), what is wrong → (rgb, depth,
+    camera): an 8-bit depth PNG, depth at half the RGB's size, a camera JSON without fx."""
+    d16 = np.asarray(Image.open(io.BytesIO(depth)))
+    cam = {k: v for k, v in json.loads(camera).items() if k != "fx"}
+    return {"an 8-bit depth PNG": (rgb, _png((d16 // 256).astype(np.uint8)), camera),
+            "depth at half the RGB's size": (rgb, _png(d16[::2, ::2].copy()), camera),
+            "a camera JSON without fx": (rgb, depth, json.dumps(cam).encode())}
