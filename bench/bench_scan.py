@@ -36,7 +36,7 @@ from csglab import _cscan, ckernels
 from csglab.data import load_sample
 from csglab.fit import EpochSampler, polish, random_start
 from csglab.losses import CARVES, NEG_GUIDES, LossWeights
-from csglab.primitives import face_bias
+from csglab.primitives import Primitives, face_bias
 from csglab.sampling import KIND_FREE, make_samples
 
 FLOPS_PER_FACE, FLOPS_PER_PAIR, SPHERE_PER_FACE = 25, 40, 8
@@ -63,6 +63,22 @@ def _counting_library(folder: str) -> ctypes.CDLL:
     return lib
 
 
+def scan_call() -> tuple[tuple, Primitives]:
+    """The arguments of one polishing step's `csglab._cscan.scan` call (see the module docstring) and the
+    primitives."""
+    frame = load_sample("room_000")
+    probe = make_samples(frame, n_free=100_000)
+    samples = make_samples(frame, n_free=int(1_000_000 / (max(probe.counts()["free"], 1) / 100_000)))
+    start = random_start(36, 12, 6, seed=0, samples=samples)
+    p = polish(start, samples, steps=100, progress=False).primitives.detach()
+    points, labels, kind = EpochSampler(samples, 0.1, 0, torch.device("cpu")).next()
+    w = LossWeights()
+    bias = face_bias(p.normals, p.offsets, p.center)
+    return (points, labels, kind == KIND_FREE, p.normals, bias, p.sharpness, p.center, p.k_pos,
+            float(w.sigma), w.guidance_k, float(w.tau), NEG_GUIDES.index(w.neg_guide), CARVES.index(w.carve),
+            float(w.split)), p
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=15)
@@ -72,17 +88,8 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     if _cscan.load() is None:
         sys.exit("the C scan kernel is not built")
-    frame = load_sample("room_000")
-    probe = make_samples(frame, n_free=100_000)
-    samples = make_samples(frame, n_free=int(1_000_000 / (max(probe.counts()["free"], 1) / 100_000)))
-    prims = polish(random_start(36, 12, 6, seed=0, samples=samples), samples, steps=100, progress=False)
-    p = prims.primitives.detach()
-    points, labels, kind = EpochSampler(samples, 0.1, 0, torch.device("cpu")).next()
-    w = LossWeights()
-    bias = face_bias(p.normals, p.offsets, p.center)
-    call = (points, labels, kind == KIND_FREE, p.normals, bias, p.sharpness, p.center, p.k_pos,
-            float(w.sigma), w.guidance_k, float(w.tau), NEG_GUIDES.index(w.neg_guide), CARVES.index(w.carve),
-            float(w.split))
+    call, p = scan_call()
+    points = call[0]
     _cscan.scan(*call)
     seconds = []
     for _ in range(args.runs):
