@@ -310,7 +310,7 @@ def evaluate_figure(rows: list[dict[str, Any]]) -> Any:
         counts = df[df[flag]].config.value_counts()
         a.bar(x + (j - 0.5) * 0.4, [counts.get(c, 0) for c in configs], 0.4, label=label)
     a.set_xticks(x, configs, rotation=90)
-    a.set(xlabel="configuration K_total:K−", ylabel="frames choosing it", title="(a) choices (Fig. nyu_hist)")
+    a.set(xlabel="configuration K_total:K−", ylabel="frames choosing it", title="(a) choices (Fig. 7)")
     a.legend()
     means = df.groupby(["k_total", "k_neg"]).absrel.mean()
     for k, color in zip(sorted(df.k_total.unique()), ("C0", "C1", "C2", "C3"), strict=False):

@@ -281,13 +281,22 @@ def _study_column(study: dict[str, Any]) -> dict[str, str]:
             "pos+neg R→S": f"{study['r2s_absrel']:.4f}",
             "R→S's mean (K_total, K−)": mean_choice(study["r2s_choices"]),
             "R→S picks with negatives": f"{study['r2s_share_with_negatives']:.0%}",
+            "a uniform pick's rate (zoo share with K− > 0)": _zoo_share(study["per_config_absrel"]),
             "seconds per frame, R→S / S→R":
                 f"{study['r2s_seconds_per_frame']:.1f} / {study['s2r_seconds_per_frame']:.1f}"}
 
 
+def _zoo_share(configs) -> str:
+    """"n/m = p %": how many configurations (names "K_total:K−") have negatives, the share a pick
+    uniformly at random would have."""
+    names = [c if isinstance(c, str) else c.name for c in configs]
+    n = sum(int(c.split(":")[1]) > 0 for c in names)
+    return f"{n}/{len(names)} = {n / len(names):.0%}"
+
+
 def paper_vs_kit(result, size: tuple[int, int],
                  study: dict[str, Any] | str | os.PathLike | None = None) -> Any:
-    """Paper vs kit for notebook 06: the paper's Table Seg_table and Fig. nyu_hist b, this ``result``
+    """Paper vs kit for notebook 06: the paper's Table 1 (NYUv2) and Fig. 7b, this ``result``
     (strategy "both", frames of ``size`` = (height, width)) and, when given, a committed study (the JSON
     of bench/bench_ensemble.py --study, or its path), one row per quantity, as text."""
     import json
@@ -307,16 +316,19 @@ def paper_vs_kit(result, size: tuple[int, int],
         "best single model": f"36:12: {p['best single (36:12)'][2]:.4f}",
         **{m: f"{p[m][2]:.4f}" for m in ("pos+neg S→R", "pos R→S", "pos+neg R→S")},
         "R→S's mean (K_total, K−)": f"({p['pos+neg R→S'][0]:.1f}, {p['pos+neg R→S'][1]:.1f})",
-        "R→S picks with negatives": "most (Fig. nyu_hist b)",
+        "R→S picks with negatives": "most (Fig. 7b)",
+        "a uniform pick's rate (zoo share with K− > 0)": "15/18 = 83%",
         "seconds per frame, R→S / S→R": f"{p['pos+neg R→S'][3]} / {p['pos+neg S→R'][3]} (A40 GPU)"}}
-    cols["this notebook"] = {
+    run = f"this run ({', '.join(sorted(set(t.start)))} starts)"
+    cols[run] = {
         "frames": f"{len(result.frames)} ({size[0]}×{size[1]})", "starts": ", ".join(sorted(set(t.start))),
         "best single model": f"{single[len('best single ('):-1]}: {mine.absrel.iloc[0]:.4f}",
         **{m: f"{mine.absrel[m]:.4f}" for m in ("pos+neg S→R", "pos R→S", "pos+neg R→S")},
         "R→S's mean (K_total, K−)": f"({r2s.k_total.mean():.1f}, {r2s.k_neg.mean():.1f})",
         "R→S picks with negatives": f"{(r2s.k_neg > 0).mean():.0%}",
+        "a uniform pick's rate (zoo share with K− > 0)": _zoo_share(result.configs),
         "seconds per frame, R→S / S→R":
             f"{mine.seconds['pos+neg R→S']:.1f} / {mine.seconds['pos+neg S→R']:.1f}"}
     if study is not None:
-        cols["committed study"] = _study_column(study)
+        cols[f"committed study ({', '.join(study['start'])} starts)"] = _study_column(study)
     return pd.DataFrame(cols)

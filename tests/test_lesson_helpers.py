@@ -78,7 +78,10 @@ def test_start_table_and_paper_vs_kit(result):
     assert list(table.columns) == ["a, R→S", "a, S→R", "b, R→S", "b, S→R"] and table.index[-1] == "mean"
     path = REPO_ROOT / "bench" / "results" / "ensemble_study_120x160_random.json"
     pvk = study.paper_vs_kit(result, (48, 64), path)
-    assert list(pvk.columns) == ["paper (NYUv2)", "this notebook", "committed study"]
+    run = f"this run ({', '.join(sorted(set(result.table.start)))} starts)"
+    assert list(pvk.columns) == ["paper (NYUv2)", run, "committed study (random starts)"]
     assert pvk.loc["pos+neg R→S", "paper (NYUv2)"] == "0.0417"
-    assert pvk.loc["frames", "this notebook"] == "2 (48×64)"
-    assert pvk.loc["frames", "committed study"] == "25 (120×160)"
+    assert pvk.loc["frames", run] == "2 (48×64)"
+    assert pvk.loc["frames", "committed study (random starts)"] == "25 (120×160)"
+    base = "a uniform pick's rate (zoo share with K− > 0)"
+    assert pvk.loc[base, "paper (NYUv2)"] == pvk.loc[base, "committed study (random starts)"] == "15/18 = 83%"

@@ -127,6 +127,9 @@ def test_06_committed_study_orderings_and_negatives():
     best = min(study["per_config_absrel"].values())
     assert study["r2s_absrel"] <= min(study["pos_r2s_absrel"], best), "R→S ≤ pos R→S and ≤ every single model"
     assert study["r2s_absrel"] <= study["s2r_absrel"], "S→R is never better than R→S"
-    assert study["r2s_share_with_negatives"] > 0.5, "R→S picks a model with negatives on most frames"
+    with_neg = sum(v for c, v in study["r2s_choices"].items() if int(c.split(":")[1]) > 0)
+    assert study["r2s_share_with_negatives"] == pytest.approx(with_neg / study["frames"])
+    # the notebook shows that share beside a uniform pick's, 15 of 18 models, not as a finding on its own
+    assert sum(int(c.split(":")[1]) > 0 for c in study["per_config_absrel"]) == 15
     assert min(study["per_config_absrel"], key=study["per_config_absrel"].get) != "36:12", \
         "the best single model is not the paper's (36, 12)"
