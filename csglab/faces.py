@@ -128,18 +128,24 @@ def face_table(result: EnsembleResult) -> pd.DataFrame:
 
     rows = []
     for i, r in result.table[result.table.polished].iterrows():
-        prims = result.primitives[int(i)]
-        k, n, f = int(r.k_total), int(r.k_neg), int(r.faces)
-        pp, pn = interactions(prims)
-        pp_m, pn_m = interaction_model(k, n)
-        rows.append({"frame": r.frame, "config": r.config, "k_total": k, "k_neg": n, "k_pos": k - n,
-                     "faces": f, "ratio": n / k, "n_face_labels": int(r.n_face_labels),
-                     "face_label_bound": max_face_labels(f, k - n, n), "pp": pp, "pn": pn,
-                     "pp_model": pp_m, "pn_model": pn_m, **{m: float(r[m]) for m in _METRICS},
+        rows.append({**_face_row(r.frame, r.config, result.primitives[int(i)], int(r.faces),
+                                 int(r.n_face_labels), {m: r[m] for m in _METRICS}),
                      "seconds": float(r.seconds_start + r.seconds_polish + r.seconds_render
                                        + r.seconds_score),
                      "row": int(i)})
     return pd.DataFrame(rows)
+
+
+def _face_row(frame: str, config: str, prims, faces: int, n_face_labels: int, metrics: dict) -> dict:
+    """One fit's `face_table` columns: counts, its labels against the bound, measured and modelled PP / PN,
+    and the image metrics (None → NaN)."""
+    k, n = prims.k_total, prims.k_neg
+    (pp, pn), (pp_m, pn_m) = interactions(prims), interaction_model(k, n)
+    return {"frame": frame, "config": config, "k_total": k, "k_neg": n, "k_pos": k - n, "faces": faces,
+            "ratio": n / k, "n_face_labels": n_face_labels,
+            "face_label_bound": max_face_labels(faces, k - n, n), "pp": pp, "pn": pn, "pp_model": pp_m,
+            "pn_model": pn_m,
+            **{m: np.nan if metrics[m] is None else float(metrics[m]) for m in _METRICS}}
 
 
 @dataclass
@@ -196,11 +202,7 @@ class FaceStudy:
                        progress=False).primitives.detach()
         rend = render(prims, frame.camera, frame.height, frame.width, normalisation=samples.normalisation)
         m = evaluate(frame, rend)
-        (pp, pn), (pp_m, pn_m) = interactions(prims), interaction_model(k, n)
-        row = {"frame": self.result.frames[frame_index], "config": config.name, "k_total": k, "k_neg": n,
-               "faces": f, "n_face_labels": int(m["n_face_labels"]),
-               "face_label_bound": max_face_labels(f, k - n, n), "pp": pp, "pn": pn, "pp_model": pp_m,
-               "pn_model": pn_m, **{key: np.nan if m[key] is None else float(m[key]) for key in _METRICS}}
+        row = _face_row(self.result.frames[frame_index], config.name, prims, f, int(m["n_face_labels"]), m)
         return pd.Series(row), rend
 
 

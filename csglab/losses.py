@@ -127,6 +127,8 @@ LOSS_NAMES = {"split": "the kit's default (split gradient, negatives guided by t
                        "the positives cover)",
               "joint": "the paper's reading (joint gradient, negatives guided by all free samples)"}
 """What each of `LOSSES` changes, in words: the two differ in the gradient *and* the negatives' guides."""
+LOSS_LABELS = {"split": "split (kit)", "joint": "joint (paper)"}
+"""The short labels of `LOSSES` on the apps' loss toggles (notebooks 07 and 08)."""
 
 
 def loss_weights(loss: str) -> LossWeights:

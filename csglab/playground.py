@@ -41,7 +41,7 @@ from csglab.atomic import write_bytes
 from csglab.csg import max_face_labels
 from csglab.data import RGBDFrame, list_samples, load_real_frame, load_sample, real_rgbd_dir
 from csglab.fit import polish, random_start
-from csglab.losses import LOSSES, loss_weights
+from csglab.losses import LOSS_LABELS, LOSSES, loss_weights
 from csglab.metrics import evaluate
 from csglab.primitives import Primitives
 from csglab.render import Rendering, render
@@ -132,8 +132,7 @@ def check_setting(s: Setting, frames: list[str] | None = None, zoo_dir: str | Pa
         raise ValueError(f"faces must be at least 4 (fewer planes bound no polytope in 3-D), got {s.faces}")
     if s.steps < 1:
         raise ValueError(f"steps must be at least 1, got {s.steps}")
-    if s.loss not in LOSSES:
-        raise ValueError(f"loss must be one of {LOSSES}, got {s.loss!r}")
+    loss_weights(s.loss)  # ValueError naming a bad loss
     if s.start not in starts(zoo_dir):
         raise ValueError(f"start must be one of {starts(zoo_dir)}, got {s.start!r}"
                          + ("" if s.start != START_NETWORK else " (the network start needs a zoo folder)"))
@@ -405,7 +404,7 @@ def playground_app(playground: Playground | None = None, export_dir: str | Path 
                                  style={"description_width": "70px"}, layout=W.Layout(width="180px")),
         "start": W.Dropdown(options=starts(pg.zoo_dir), value=START_RANDOM, description="start",
                             style={"description_width": "70px"}, layout=W.Layout(width="220px")),
-        "loss": W.ToggleButtons(options=[("split (kit)", "split"), ("joint (paper)", "joint")],
+        "loss": W.ToggleButtons(options=[(LOSS_LABELS[v], v) for v in LOSSES],
                                 value="split", description="loss",
                                 style={"description_width": "70px", "button_width": "100px"},
                                 tooltips=["split gradient; negatives guided by the free samples "

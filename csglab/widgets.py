@@ -16,7 +16,7 @@ import torch
 from matplotlib.figure import Figure
 
 from csglab.csg import AXES, slice_field
-from csglab.losses import LOSSES
+from csglab.losses import LOSS_LABELS, LOSSES
 from csglab.primitives import SIGMA, Primitives
 from csglab.viz import face_label_image
 
@@ -141,7 +141,6 @@ def fit_app(study: FaceStudy, frame_index: int = 0) -> widgets.interactive:
     ks, fs, ns = (sorted(int(v) for v in t[c].unique()) for c in ("k_total", "faces", "k_neg"))
     step = int(np.gcd.reduce(np.diff(ns))) if len(ns) > 1 else 1
     frames = {name: i for i, name in enumerate(study.result.frames)}
-    names = {"split": "split (kit)", "joint": "joint (paper)"}
     return widgets.interactive(
         fit_figure, study=widgets.fixed(study),
         k_total=widgets.SelectionSlider(options=ks, value=ks[0], description="K_total",
@@ -150,5 +149,5 @@ def fit_app(study: FaceStudy, frame_index: int = 0) -> widgets.interactive:
                                 description="K−", continuous_update=False),
         faces=widgets.SelectionSlider(options=fs, value=fs[0], description="faces", continuous_update=False),
         frame_index=widgets.Dropdown(options=frames, value=frame_index, description="frame"),
-        loss=widgets.ToggleButtons(options=[(names[v], v) for v in LOSSES], value="split",
+        loss=widgets.ToggleButtons(options=[(LOSS_LABELS[v], v) for v in LOSSES], value="split",
                                    description="loss"))

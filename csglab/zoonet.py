@@ -50,7 +50,7 @@ from csglab.scenes import SceneSet
 from csglab.train import TrainConfig, _autocast, _scene_set, make_batch, template_start
 
 __all__ = ["SHARED_DECODER", "READINGS", "SharedZooNet", "SharedZoo", "save_zoo", "load_zoo",
-           "pretrained_path", "train_shared", "reading_weights"]
+           "pretrained_path", "train_shared"]
 
 SHARED_DECODER = (1048, 1048, 1024)
 """The shared trunk's hidden sizes (the paper's [1048, 1048, 2048] with a 1024-unit last layer)."""
@@ -66,11 +66,6 @@ def pretrained_path() -> Path:
     """The pretrained zoo shipped with the kit (``csglab/pretrained/zoo.pt``; its provenance inside and
     in ``zoo.json`` beside it)."""
     return PRETRAINED
-
-
-def reading_weights(reading: str) -> LossWeights:
-    """The `LossWeights` of a named reading (`READINGS`), ValueError naming the choices otherwise."""
-    return loss_weights(reading)
 
 
 class SharedZooNet(nn.Module):
@@ -240,7 +235,7 @@ def train_shared(out_dir: str | os.PathLike, configs: Sequence[Config] = PAPER_Z
     from tqdm.auto import tqdm
 
     base = TrainConfig(steps=steps) if base is None else base
-    weights = reading_weights(reading)
+    weights = loss_weights(reading)
     if threads is not None:
         torch.set_num_threads(int(threads))
     out = Path(out_dir)
@@ -365,7 +360,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfg = TrainConfig.from_dict(shipped["config"]) if "config" in shipped else TrainConfig()
         cfg = replace(cfg, scenes=args.scenes or cfg.scenes, batch=args.batch or cfg.batch, val_scenes=0)
         reading = args.reading or shipped.get("reading", "joint")
-        reading_weights(reading)
+        loss_weights(reading)
         eta = estimate_seconds(steps)
         if not args.quiet:
             print(f"training a shared zoo of {len(PAPER_ZOO)} configurations: {steps} steps of {cfg.batch} "
